@@ -1,0 +1,4 @@
+//! Subcommands of the `srtf` binary.
+pub mod precompute;
+pub mod progress;
+pub mod reference;

@@ -1,0 +1,190 @@
+//! `srtf precompute`: base volume in, material asset out.
+
+use anyhow::{Context, Result, bail};
+use srtf::image_io::{Image, write_png};
+use srtf::transport::{Precompute, Settings};
+use srtf::volume::{BaseVolume, format, mitsuba, presets};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+/// Arguments of `srtf precompute`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A built-in preset: jade, skin, or homogeneous (with --material).
+    #[arg(long, conflicts_with_all = ["volume", "preset_json", "mitsuba_sigma_t"])]
+    pub preset: Option<String>,
+    /// Seed of the preset's procedural pattern.
+    #[arg(long, default_value_t = 1)]
+    pub preset_seed: u64,
+    /// Measured material of a homogeneous preset (e.g. skin1, marble).
+    #[arg(long)]
+    pub material: Option<String>,
+    /// A preset given as JSON, e.g. '{"name":"jade","seed":3}'.
+    #[arg(long)]
+    pub preset_json: Option<String>,
+    /// A base volume in srtf's own format.
+    #[arg(long)]
+    pub volume: Option<PathBuf>,
+    /// Mitsuba .vol grid of sigma_t (1/mm after --density-scale); needs --mitsuba-albedo.
+    #[arg(long, requires = "mitsuba_albedo")]
+    pub mitsuba_sigma_t: Option<PathBuf>,
+    /// Mitsuba .vol grid of the albedo.
+    #[arg(long)]
+    pub mitsuba_albedo: Option<PathBuf>,
+    /// Henyey-Greenstein g for a Mitsuba import.
+    #[arg(long, default_value_t = 0.0)]
+    pub g: f32,
+    /// Scale applied to Mitsuba sigma_t values (to 1/mm).
+    #[arg(long, default_value_t = 1.0)]
+    pub density_scale: f32,
+    /// Output material file.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Texels per side of the tile.
+    #[arg(long, default_value_t = 64)]
+    pub texels: usize,
+    /// View directions per side of the hemisphere grid.
+    #[arg(long, default_value_t = 8)]
+    pub views: usize,
+    /// Light directions per side of the hemisphere grid.
+    #[arg(long, default_value_t = 8)]
+    pub lights: usize,
+    /// Photons per light direction (and for the core pass).
+    #[arg(long, default_value_t = Settings::default().photons)]
+    pub photons: u64,
+    /// Light directions per work unit sharing photons (multiple importance sampling).
+    #[arg(long, default_value_t = Settings::default().light_group)]
+    pub light_group: usize,
+    /// Independent batches per unit (for standard errors).
+    #[arg(long, default_value_t = 16)]
+    pub batches: u32,
+    /// Seed of the transport's random streams.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also write a PNG montage of f_shell for the most normal view, one tile
+    /// per light direction laid out like the light grid.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+}
+
+/// Loads the base volume the arguments name.
+pub fn load_volume(a: &Args) -> Result<(BaseVolume, Option<String>)> {
+    if let Some(p) = &a.volume {
+        let (v, id) = format::load(p).with_context(|| format!("reading {}", p.display()))?;
+        return Ok((v, Some(id)));
+    }
+    if let (Some(s), Some(al)) = (&a.mitsuba_sigma_t, &a.mitsuba_albedo) {
+        let read = |p: &PathBuf| -> Result<mitsuba::Grid> {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            mitsuba::read_grid(&bytes).with_context(|| format!("parsing {}", p.display()))
+        };
+        let opts = mitsuba::Import { g: a.g, density_scale: a.density_scale, ..Default::default() };
+        return Ok((mitsuba::import(&read(s)?, &read(al)?, &opts)?, None));
+    }
+    let spec: presets::PresetSpec = if let Some(j) = &a.preset_json {
+        serde_json::from_str(j).context("parsing --preset-json")?
+    } else {
+        let name = a.preset.as_deref().unwrap_or("jade");
+        let j = match name {
+            "homogeneous" => {
+                let m = a.material.as_deref().unwrap_or("skin1");
+                serde_json::json!({"name": "homogeneous", "material": m})
+            }
+            other => serde_json::json!({"name": other, "seed": a.preset_seed}),
+        };
+        serde_json::from_value(j).with_context(|| format!("unknown preset {name:?} (jade, skin, homogeneous)"))?
+    };
+    let v = presets::build(&spec)?;
+    let bytes = format::encode(&v, Some(&serde_json::to_string(&spec)?));
+    Ok((v, Some(srtf::asset::content_id(&bytes))))
+}
+
+/// Runs `srtf precompute`.
+pub fn run(a: Args) -> Result<()> {
+    if let Some(n) = a.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().ok();
+    }
+    let (vol, vol_id) = load_volume(&a)?;
+    let settings = Settings {
+        texels: [a.texels, a.texels],
+        view_n: a.views,
+        light_n: a.lights,
+        photons: a.photons,
+        batches: a.batches,
+        light_group: a.light_group,
+        seed: a.seed,
+        ..Settings::default()
+    };
+    let pre = Precompute::new(&vol, settings.clone())?;
+    tracing::info!(
+        dims = ?vol.dims, voxel_mm = vol.voxel_size, texels = a.texels, views = a.views * a.views,
+        lights = a.lights * a.lights, photons = a.photons, "precomputing shell transport"
+    );
+    let bar = super::progress::bar(pre.total_batches(), "shell transport");
+    let start = Instant::now();
+    let tables = pre.run(&|p| bar.set_position(p.done), &AtomicBool::new(false))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let id = tables.save(vol_id.as_deref(), &a.output)?;
+    let mean_rel_se = {
+        let (mut n, mut d) = (0.0f64, 0.0f64);
+        for (x, s) in tables.f_shell.iter().zip(&tables.f_shell_se) {
+            n += (*s as f64) * (*s as f64);
+            d += (*x as f64) * (*x as f64);
+        }
+        (n / d.max(1e-300)).sqrt()
+    };
+    tracing::info!(seconds = secs, events = tables.events, f_shell_rel_rms_se = mean_rel_se, id = %id, "wrote {}", a.output.display());
+    println!(
+        "wrote {} (id {}), {:.1} s, {} scattering events, f_shell relative RMS standard error {:.4}",
+        a.output.display(),
+        &id[..16],
+        secs,
+        tables.events,
+        mean_rel_se
+    );
+    if let Some(png) = &a.png {
+        let img = montage(&tables);
+        write_png(png, &img, 0.0)?;
+        println!("wrote {}", png.display());
+    }
+    if tables.f_shell.iter().any(|x| !x.is_finite()) {
+        bail!("non-finite values in f_shell");
+    }
+    Ok(())
+}
+
+/// f_shell for the view sample nearest the normal, one tile per light sample,
+/// tiles laid out like the light grid (light grid row 0 at the bottom),
+/// scaled so the brightest tile's mean is 0.5.
+fn montage(t: &srtf::transport::material::Tables) -> Image {
+    let s = &t.settings;
+    let views = srtf::hemisphere::Hemisphere::new(s.view_n);
+    let v = (0..views.count()).max_by(|a, b| views.direction(*a).z.total_cmp(&views.direction(*b).z)).unwrap_or(0);
+    let [tx, ty] = s.texels;
+    let (w, h) = (tx * s.light_n, ty * s.light_n);
+    let mut texels = vec![[0.0f32; 3]; w * h];
+    let mut max_mean = 0.0f64;
+    for l in 0..s.light_n * s.light_n {
+        let (li, lj) = (l % s.light_n, l / s.light_n);
+        let mut sum = 0.0;
+        for j in 0..ty {
+            for i in 0..tx {
+                let mut px = [0.0f32; 3];
+                for c in 0..3 {
+                    px[c] = t.f_shell[t.shell_index(l, v, j * tx + i, c)];
+                    sum += px[c] as f64;
+                }
+                texels[(lj * ty + j) * w + li * tx + i] = px;
+            }
+        }
+        max_mean = max_mean.max(sum / (3 * tx * ty) as f64);
+    }
+    let k = if max_mean > 0.0 { (0.5 / max_mean) as f32 } else { 1.0 };
+    texels.iter_mut().for_each(|p| p.iter_mut().for_each(|x| *x *= k));
+    Image::from_texels(w, h, &texels).expect("montage size is within limits")
+}

@@ -1,0 +1,291 @@
+//! The hemisphere parameterisation shared by every tabulated direction.
+//!
+//! Choice: the square `[-1, 1]^2` mapped to the unit disk by the *elliptical
+//! grid map* `(x, y) = (a sqrt(1 - b^2/2), b sqrt(1 - a^2/2))`, then to the
+//! upper hemisphere by Lambert's equal-area map (`z = 1 - rho^2`). The
+//! composite is smooth inside the square (no kinks along diagonals, as the
+//! concentric map has, and no pole singularity, as latitude-longitude grids
+//! have: the pole is the square's centre), and `mu = z = (1 - a^2)(1 - b^2)`
+//! exactly: separable, and vanishing linearly on the whole boundary of the
+//! square, which is the horizon. So bilinear lookup of anything that varies
+//! like `mu` is accurate at the pole and at the horizon alike.
+//!
+//! Samples sit at the centres of an `n x n` grid of cells, `a_i = -1 + (2i+1)/n`;
+//! sample `s = j * n + i`. Lookup is bilinear in `(a, b)`. Beyond the
+//! outermost ring a light-direction table ramps linearly to a virtual zero
+//! node on the horizon ([`Edge::Zero`]: `f_shell` and `f_irra` per unit
+//! `E_perp` vanish like `mu_l`), and a view-direction table is held constant
+//! ([`Edge::Clamp`]).
+//!
+//! Quadrature weights: the solid angle of each sample's cell (they sum to
+//! exactly `2 pi`), computed once by Gauss-Legendre integration of the map's
+//! Jacobian; a sample's value times its weight is the midpoint rule. Measured
+//! (tests): the integral of `mu` is off by +2.6 %, +0.61 %, +0.15 % at
+//! `n = 4, 8, 16` (second order). The weights of the integral of the bilinear
+//! interpolant were also tried: -9.8 %, -2.7 %, -0.71 %, so the cell weights
+//! were kept. The furnace test, the SH projections and the shader's lookups
+//! all use these weights and this lookup.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+/// How a lookup treats directions beyond the outermost ring of samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Edge {
+    /// The tabulated function is zero on the horizon (light directions: the
+    /// irradiance per unit `E_perp` is `mu_l`): interpolate linearly to zero.
+    Zero,
+    /// Hold the outermost samples' values out to the horizon (view directions).
+    Clamp,
+}
+
+/// An `n x n` sampling of the upper hemisphere.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "HemisphereSpec", into = "HemisphereSpec")]
+pub struct Hemisphere {
+    /// Cells along each side of the square.
+    pub n: usize,
+    weights: Vec<f64>,
+}
+
+/// The serialised form of a [`Hemisphere`]: its resolution alone.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct HemisphereSpec {
+    /// Cells along each side of the square.
+    pub n: usize,
+}
+
+impl From<HemisphereSpec> for Hemisphere {
+    fn from(s: HemisphereSpec) -> Hemisphere {
+        Hemisphere::new(s.n)
+    }
+}
+
+impl From<Hemisphere> for HemisphereSpec {
+    fn from(h: Hemisphere) -> HemisphereSpec {
+        HemisphereSpec { n: h.n }
+    }
+}
+
+/// Square `[-1, 1]^2` to the upper hemisphere.
+pub fn square_to_hemisphere(a: f64, b: f64) -> DVec3 {
+    let x = a * (1.0 - 0.5 * b * b).max(0.0).sqrt();
+    let y = b * (1.0 - 0.5 * a * a).max(0.0).sqrt();
+    let rho2 = (x * x + y * y).min(1.0);
+    let s = (2.0 - rho2).sqrt();
+    DVec3::new(x * s, y * s, (1.0 - a * a) * (1.0 - b * b))
+}
+
+/// The upper hemisphere (a lower direction is mirrored) to the square.
+pub fn hemisphere_to_square(d: DVec3) -> (f64, f64) {
+    let z = d.z.abs().min(1.0);
+    // Lambert: disk point = d_xy / sqrt(1 + z).
+    let k = 1.0 / (1.0 + z).sqrt();
+    let (x, y) = (d.x * k, d.y * k);
+    let (x2, y2) = (x * x, y * y);
+    let r2 = 2.0 * std::f64::consts::SQRT_2;
+    let a = 0.5 * (2.0 + x2 - y2 + r2 * x).max(0.0).sqrt() - 0.5 * (2.0 + x2 - y2 - r2 * x).max(0.0).sqrt();
+    let b = 0.5 * (2.0 - x2 + y2 + r2 * y).max(0.0).sqrt() - 0.5 * (2.0 - x2 + y2 - r2 * y).max(0.0).sqrt();
+    (a.clamp(-1.0, 1.0), b.clamp(-1.0, 1.0))
+}
+
+/// Solid angle per unit square area at `(a, b)` (the map's Jacobian times 2,
+/// Lambert's factor).
+pub fn jacobian(a: f64, b: f64) -> f64 {
+    let sa = (1.0 - 0.5 * a * a).sqrt();
+    let sb = (1.0 - 0.5 * b * b).sqrt();
+    2.0 * (sa * sb - 0.25 * a * a * b * b / (sa * sb))
+}
+
+/// Gauss-Legendre nodes and weights on [-1, 1], 8 points.
+const GL8: [(f64, f64); 8] = [
+    (-0.960_289_856_497_536_3, 0.101_228_536_290_376_26),
+    (-0.796_666_477_413_626_7, 0.222_381_034_453_374_48),
+    (-0.525_532_409_916_329, 0.313_706_645_877_887_3),
+    (-0.183_434_642_495_649_8, 0.362_683_783_378_362),
+    (0.183_434_642_495_649_8, 0.362_683_783_378_362),
+    (0.525_532_409_916_329, 0.313_706_645_877_887_3),
+    (0.796_666_477_413_626_7, 0.222_381_034_453_374_48),
+    (0.960_289_856_497_536_3, 0.101_228_536_290_376_26),
+];
+
+impl Hemisphere {
+    /// An `n x n` parameterisation (`n >= 1`).
+    pub fn new(n: usize) -> Hemisphere {
+        let n = n.max(1);
+        let mut weights = vec![0.0; n * n];
+        for j in 0..n {
+            for i in 0..n {
+                let (a0, b0) = (-1.0 + 2.0 * i as f64 / n as f64, -1.0 + 2.0 * j as f64 / n as f64);
+                for &(ga, wa) in &GL8 {
+                    for &(gb, wb) in &GL8 {
+                        let a = a0 + (1.0 + ga) / n as f64;
+                        let b = b0 + (1.0 + gb) / n as f64;
+                        weights[j * n + i] += wa * wb * jacobian(a, b) / (n * n) as f64;
+                    }
+                }
+            }
+        }
+        Hemisphere { n, weights }
+    }
+
+    /// Node coordinate `a_i` on the square's axis (cell centre).
+    pub fn node(&self, i: usize) -> f64 {
+        -1.0 + (2 * i + 1) as f64 / self.n as f64
+    }
+
+    /// Number of sampled directions, `n^2`.
+    pub fn count(&self) -> usize {
+        self.n * self.n
+    }
+
+    /// The direction of sample `s` (upper hemisphere, unit).
+    pub fn direction(&self, s: usize) -> DVec3 {
+        let (i, j) = (s % self.n, s / self.n);
+        square_to_hemisphere(self.node(i), self.node(j))
+    }
+
+    /// All sample directions in order.
+    pub fn directions(&self) -> Vec<DVec3> {
+        (0..self.count()).map(|s| self.direction(s)).collect()
+    }
+
+    /// The quadrature weight of sample `s`: its cell's solid angle, sr.
+    pub fn weight(&self, s: usize) -> f64 {
+        self.weights[s]
+    }
+
+    /// All quadrature weights in sample order, sr.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Bilinear lookup: up to four `(sample, weight)` pairs for direction `d`.
+    /// With [`Edge::Zero`] the weights sum to less than one beyond the
+    /// outermost ring (the rest belongs to the zero on the horizon).
+    pub fn lookup(&self, d: DVec3, edge: Edge) -> [(usize, f64); 4] {
+        let (a, b) = hemisphere_to_square(d);
+        self.lookup_square(a, b, edge)
+    }
+
+    /// Bilinear lookup at square coordinates `(a, b)`.
+    pub fn lookup_square(&self, a: f64, b: f64, edge: Edge) -> [(usize, f64); 4] {
+        let n = self.n;
+        let axis = |x: f64| -> [(usize, f64); 2] {
+            let (first, last) = (self.node(0), self.node(n - 1));
+            if x <= first {
+                let w = match edge {
+                    Edge::Clamp => 1.0,
+                    // Virtual zero node on the square's edge, x = -1.
+                    Edge::Zero => ((x + 1.0) / (first + 1.0)).clamp(0.0, 1.0),
+                };
+                [(0, w), (0, 0.0)]
+            } else if x >= last {
+                let w = match edge {
+                    Edge::Clamp => 1.0,
+                    Edge::Zero => ((1.0 - x) / (1.0 - last)).clamp(0.0, 1.0),
+                };
+                [(n - 1, w), (n - 1, 0.0)]
+            } else {
+                let u = (x + 1.0) * 0.5 * n as f64 - 0.5;
+                let i = (u.floor().max(0.0) as usize).min(n - 2);
+                let t = (u - i as f64).clamp(0.0, 1.0);
+                [(i, 1.0 - t), (i + 1, t)]
+            }
+        };
+        let [(i0, wi0), (i1, wi1)] = axis(a);
+        let [(j0, wj0), (j1, wj1)] = axis(b);
+        let s = |i: usize, j: usize| j * self.n + i;
+        [(s(i0, j0), wi0 * wj0), (s(i1, j0), wi1 * wj0), (s(i0, j1), wi0 * wj1), (s(i1, j1), wi1 * wj1)]
+    }
+
+    /// Interpolates a table of per-sample values at direction `d`.
+    pub fn interpolate(&self, table: &[f64], d: DVec3, edge: Edge) -> f64 {
+        self.lookup(d, edge).iter().map(|&(s, w)| w * table[s]).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn round_trip_and_unit_length() {
+        for i in 0..41 {
+            for j in 0..41 {
+                let a = -1.0 + 2.0 * i as f64 / 40.0;
+                let b = -1.0 + 2.0 * j as f64 / 40.0;
+                let d = square_to_hemisphere(a, b);
+                assert!((d.length() - 1.0).abs() < 1e-12 && d.z >= 0.0);
+                let (a2, b2) = hemisphere_to_square(d);
+                if d.z < 1.0 - 1e-12 && d.z > 1e-12 {
+                    assert!((a - a2).abs() < 1e-9 && (b - b2).abs() < 1e-9, "({a},{b}) -> ({a2},{b2})");
+                }
+            }
+        }
+    }
+
+    /// Relative error of the quadrature of `f` against its exact integral.
+    fn quad_err(n: usize, f: impl Fn(DVec3) -> f64, exact: f64) -> f64 {
+        let h = Hemisphere::new(n);
+        let v: f64 = h.directions().iter().zip(h.weights()).map(|(d, w)| f(*d) * w).sum();
+        (v - exact).abs() / exact
+    }
+
+    #[test]
+    fn jacobian_integrates_to_the_hemisphere() {
+        let mut total = 0.0;
+        let m = 64;
+        for p in 0..m {
+            for q in 0..m {
+                for &(ga, wa) in &GL8 {
+                    for &(gb, wb) in &GL8 {
+                        let a = -1.0 + (2.0 * p as f64 + 1.0 + ga) / m as f64;
+                        let b = -1.0 + (2.0 * q as f64 + 1.0 + gb) / m as f64;
+                        total += wa * wb * jacobian(a, b) / (m * m) as f64;
+                    }
+                }
+            }
+        }
+        assert!((total - 2.0 * PI).abs() < 1e-6, "{total}");
+    }
+
+    #[test]
+    fn quadrature_converges_for_cosine_powers() {
+        // Midpoint rule, second order: 0.61 % at 8x8 (measured), and the
+        // error falls about 4x per doubling of n.
+        let mu = |d: DVec3| d.z;
+        let mu2 = |d: DVec3| d.z * d.z;
+        let (e8, e16) = (quad_err(8, mu, PI), quad_err(16, mu, PI));
+        assert!(e8 < 7e-3 && e16 < e8 / 3.5, "mu: {e8} {e16}");
+        let (e8, e16) = (quad_err(8, mu2, 2.0 * PI / 3.0), quad_err(16, mu2, 2.0 * PI / 3.0));
+        assert!(e8 < 5e-3 && e16 < e8 / 3.5, "mu^2: {e8} {e16}");
+        // The cells tile the hemisphere: a constant is exact.
+        assert!(quad_err(8, |_| 1.0, 2.0 * PI) < 1e-9);
+    }
+
+    #[test]
+    fn lookup_reproduces_samples_and_ramps_to_zero() {
+        let h = Hemisphere::new(8);
+        let table: Vec<f64> = h.directions().iter().map(|d| d.z).collect();
+        for s in 0..h.count() {
+            let v = h.interpolate(&table, h.direction(s), Edge::Zero);
+            assert!((v - table[s]).abs() < 1e-9);
+        }
+        // mu is interpolated well everywhere, including near pole and horizon.
+        let mut worst: f64 = 0.0;
+        for i in 0..200 {
+            for j in 0..50 {
+                let phi = 2.0 * PI * i as f64 / 200.0;
+                let mu = 0.001 + 0.998 * j as f64 / 49.0;
+                let s = (1.0 - mu * mu).sqrt();
+                let d = DVec3::new(s * phi.cos(), s * phi.sin(), mu);
+                worst = worst.max((h.interpolate(&table, d, Edge::Zero) - mu).abs());
+            }
+        }
+        // mu = (1 - a^2)(1 - b^2): bilinear error per factor is at most
+        // h^2 / 4 with h = 2 / n, so 8x8 stays within 0.016 + 0.016.
+        assert!(worst < 0.032, "worst {worst}");
+    }
+}

@@ -1,0 +1,269 @@
+//! Image output: linear float RGB EXR (the renderers' results and their
+//! standard-error images) and tone-mapped 8-bit sRGB PNG (what a viewer sees).
+//!
+//! An [`Image`] is row-major with row 0 at the top. When an image shows one
+//! tile of a slab (the reference renderer's output), its columns are the
+//! volume's x index `i` and its rows run *down* the volume's y axis: row `r`
+//! holds the texels with y index `j = height - 1 - r`, so image up is volume
+//! +y. [`Image::from_texels`] and [`Image::to_texels`] convert to and from the
+//! texel-ordered tables (`texel index = j * width + i`) the precompute uses.
+//!
+//! Every file is written atomically: to a temporary file in the target's
+//! directory (created if missing), flushed, then renamed over the target, so
+//! a reader never sees a half-written file. On Unix the file is mode 0644.
+
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use crate::Rgb;
+
+/// Largest accepted image side, pixels (also the scene document's limit).
+pub const MAX_SIDE: usize = 8192;
+
+/// Errors reading or writing an image file. Each message includes its
+/// cause (which is therefore not also reported as an error source).
+#[derive(Debug, thiserror::Error)]
+pub enum ImageError {
+    /// The image's size and its pixel count disagree, or a side is 0 or too large.
+    #[error("image of {width} x {height} pixels with {len} values is not valid: {rule}")]
+    Shape {
+        /// Width, pixels.
+        width: usize,
+        /// Height, pixels.
+        height: usize,
+        /// Number of pixel values held.
+        len: usize,
+        /// The rule that was broken.
+        rule: &'static str,
+    },
+    /// The exposure is not finite.
+    #[error("exposure {0} is not finite")]
+    Exposure(f32),
+    /// Creating, writing or renaming the file failed.
+    #[error("{path}: {error}")]
+    Io {
+        /// The file concerned.
+        path: String,
+        /// The underlying error.
+        error: std::io::Error,
+    },
+    /// The EXR encoder or decoder failed.
+    #[error("{path}: EXR: {error}")]
+    Exr {
+        /// The file concerned.
+        path: String,
+        /// The underlying error.
+        error: exr::error::Error,
+    },
+    /// The PNG encoder failed.
+    #[error("{path}: PNG: {error}")]
+    Png {
+        /// The file concerned.
+        path: String,
+        /// The underlying error.
+        error: image::ImageError,
+    },
+}
+
+/// A linear RGB image, row-major, row 0 at the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    /// Pixels per row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// `width * height` linear RGB values; pixel `(x, row)` is at `row * width + x`.
+    pub data: Vec<Rgb>,
+}
+
+impl Image {
+    /// An image of the given size filled with one value.
+    pub fn filled(width: usize, height: usize, value: Rgb) -> Image {
+        Image { width, height, data: vec![value; width * height] }
+    }
+
+    /// The pixel in column `x` of row `row` (row 0 at the top).
+    pub fn get(&self, x: usize, row: usize) -> Rgb {
+        self.data[row * self.width + x]
+    }
+
+    /// Builds an image from a texel-ordered table: texel `(i, j)` at index
+    /// `j * width + i`, `j` the y index (volume +y up), goes to row
+    /// `height - 1 - j`.
+    pub fn from_texels(width: usize, height: usize, texels: &[Rgb]) -> Result<Image, ImageError> {
+        let img = Image { width, height, data: texels.to_vec() };
+        img.check()?;
+        Ok(Image { data: flip_rows(width, height, texels), ..img })
+    }
+
+    /// The texel-ordered table of this image: the inverse of [`Image::from_texels`].
+    pub fn to_texels(&self) -> Vec<Rgb> {
+        flip_rows(self.width, self.height, &self.data)
+    }
+
+    /// Checks that the sides are within `1..=MAX_SIDE` and the data length matches.
+    pub fn check(&self) -> Result<(), ImageError> {
+        let bad = |rule| Err(ImageError::Shape { width: self.width, height: self.height, len: self.data.len(), rule });
+        if self.width == 0 || self.height == 0 {
+            return bad("both sides must be at least 1");
+        }
+        if self.width > MAX_SIDE || self.height > MAX_SIDE {
+            return bad("both sides must be at most 8192");
+        }
+        if self.data.len() != self.width * self.height {
+            return bad("the data must hold width * height values");
+        }
+        Ok(())
+    }
+}
+
+/// Reverses the order of the rows (row 0 <-> row height - 1).
+fn flip_rows(width: usize, height: usize, data: &[Rgb]) -> Vec<Rgb> {
+    let mut out = Vec::with_capacity(data.len());
+    for r in (0..height).rev() {
+        out.extend_from_slice(&data[r * width..(r + 1) * width]);
+    }
+    out
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ImageError + '_ {
+    move |error| ImageError::Io { path: path.display().to_string(), error }
+}
+
+/// Writes to a temporary file beside `path` with `fill`, then renames it over `path`.
+fn write_atomically(
+    path: &Path,
+    fill: impl FnOnce(&mut BufWriter<&mut std::fs::File>) -> Result<(), ImageError>,
+) -> Result<(), ImageError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(dir).map_err(io_err(path))?;
+    let mut tmp = tempfile::Builder::new().prefix(".srtf-").suffix(".tmp").tempfile_in(dir).map_err(io_err(path))?;
+    // Temporary files are created private (0600); an image is for sharing.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file().set_permissions(std::fs::Permissions::from_mode(0o644)).map_err(io_err(path))?;
+    }
+    {
+        let mut w = BufWriter::new(tmp.as_file_mut());
+        fill(&mut w)?;
+        w.flush().map_err(io_err(path))?;
+    }
+    tmp.as_file().sync_all().map_err(io_err(path))?;
+    tmp.persist(path).map_err(|e| io_err(path)(e.error))?;
+    Ok(())
+}
+
+/// Writes `img` as a linear float32 RGB OpenEXR file (one layer, channels R, G,
+/// B, lossless ZIP compression), atomically.
+pub fn write_exr(path: &Path, img: &Image) -> Result<(), ImageError> {
+    use exr::prelude::*;
+    img.check()?;
+    let channels = SpecificChannels::rgb(|Vec2(x, y): Vec2<usize>| {
+        let p = img.data[y * img.width + x];
+        (p[0], p[1], p[2])
+    });
+    let layer = Layer::new((img.width, img.height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, channels);
+    let exr_image = exr::image::Image::from_layer(layer);
+    write_atomically(path, |w| {
+        exr_image.write().to_buffered(w).map_err(|error| ImageError::Exr { path: path.display().to_string(), error })
+    })
+}
+
+/// Reads the first RGB(A) layer of an OpenEXR file as linear float RGB
+/// (alpha, if any, is dropped).
+pub fn read_exr(path: &Path) -> Result<Image, ImageError> {
+    let exr_err = |error| ImageError::Exr { path: path.display().to_string(), error };
+    let file = exr::prelude::read_first_rgba_layer_from_file(
+        path,
+        |res: exr::math::Vec2<usize>, _| Image::filled(res.0, res.1, [0.0; 3]),
+        |img: &mut Image, pos: exr::math::Vec2<usize>, (r, g, b, _a): (f32, f32, f32, f32)| {
+            let w = img.width;
+            img.data[pos.1 * w + pos.0] = [r, g, b];
+        },
+    )
+    .map_err(exr_err)?;
+    let img = file.layer_data.channel_data.pixels;
+    img.check()?;
+    Ok(img)
+}
+
+/// The tone map of [`write_png`] for one linear value: scale by
+/// `2^exposure`, clamp to [0, 1] (NaN maps to 0), encode with the sRGB
+/// transfer function (IEC 61966-2-1), round to 8 bits.
+pub fn tone_map(linear: f32, exposure: f32) -> u8 {
+    let v = linear * exposure.exp2();
+    let v = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) };
+    let s = if v <= 0.003_130_8 { 12.92 * v } else { 1.055 * v.powf(1.0 / 2.4) - 0.055 };
+    (s * 255.0 + 0.5).clamp(0.0, 255.0) as u8
+}
+
+/// Writes `img` as an 8-bit sRGB PNG through [`tone_map`] (exposure scale
+/// `2^exposure`, clamp, sRGB; no Reinhard or other compression), atomically.
+pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<(), ImageError> {
+    use image::ImageEncoder;
+    img.check()?;
+    if !exposure.is_finite() {
+        return Err(ImageError::Exposure(exposure));
+    }
+    let bytes: Vec<u8> = img.data.iter().flat_map(|p| p.map(|v| tone_map(v, exposure))).collect();
+    write_atomically(path, |w| {
+        image::codecs::png::PngEncoder::new(w)
+            .write_image(&bytes, img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
+            .map_err(|error| ImageError::Png { path: path.display().to_string(), error })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(w: usize, h: usize) -> Image {
+        let data = (0..w * h).map(|n| [n as f32, -(n as f32) * 0.5, 1.0e-3 * n as f32 + 0.25]).collect();
+        Image { width: w, height: h, data }
+    }
+
+    #[test]
+    fn exr_round_trips_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.exr");
+        let img = ramp(5, 3);
+        write_exr(&p, &img).unwrap();
+        assert_eq!(read_exr(&p).unwrap(), img);
+        // Overwriting an existing file works and leaves no temporary behind.
+        write_exr(&p, &ramp(2, 7)).unwrap();
+        assert_eq!(read_exr(&p).unwrap(), ramp(2, 7));
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn texel_order_flips_rows() {
+        let img = ramp(3, 2);
+        let t = img.to_texels();
+        // Texel (i, j = 0) is the bottom row (row 1).
+        assert_eq!(t[0], img.get(0, 1));
+        assert_eq!(t[3 + 2], img.get(2, 0));
+        assert_eq!(Image::from_texels(3, 2, &t).unwrap(), img);
+        assert!(Image::from_texels(3, 2, &t[..5]).is_err());
+    }
+
+    #[test]
+    fn tone_map_and_png() {
+        assert_eq!(tone_map(0.0, 0.0), 0);
+        assert_eq!(tone_map(1.0, 0.0), 255);
+        assert_eq!(tone_map(0.25, 1.0), 188); // 0.5 linear -> 0.7354 sRGB
+        assert_eq!(tone_map(f32::NAN, 0.0), 0);
+        assert_eq!(tone_map(-3.0, 0.0), 0);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.png");
+        write_png(&p, &ramp(4, 4), -4.0).unwrap();
+        let back = image::open(&p).unwrap().to_rgb8();
+        assert_eq!(back.dimensions(), (4, 4));
+        assert_eq!(back.get_pixel(1, 0).0[0], tone_map(1.0, -4.0));
+        assert!(write_png(&p, &ramp(4, 4), f32::INFINITY).is_err());
+        assert!(write_png(&p, &Image { width: 0, height: 0, data: vec![] }, 0.0).is_err());
+    }
+}

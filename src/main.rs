@@ -1,0 +1,31 @@
+//! The `srtf` command line.
+use clap::{Parser, Subcommand};
+
+mod cli;
+
+/// Shell radiance texture functions: precompute and reference rendering.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Shell transport precompute: a base volume in, a material asset out.
+    Precompute(Box<cli::precompute::Args>),
+    /// Brute-force volumetric path tracer: the ground truth for a scene document.
+    Reference(cli::reference::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Precompute(a) => cli::precompute::run(*a),
+        Command::Reference(a) => cli::reference::run(a),
+    }
+}

@@ -1,0 +1,316 @@
+//! Photon paths with next-event estimation towards every tabulated view.
+//!
+//! One path is traced for all three colour channels. Each free flight picks
+//! a "hero" channel uniformly and samples the distance with that channel's
+//! extinction; the weights of all channels are then corrected by the
+//! one-sample MIS (balance heuristic over channels) factor
+//! `sigma_c T_c / mean_k(sigma_k T_k)` at a collision and
+//! `T_c / mean_k(T_k)` on escape. This is unbiased for every channel and
+//! exact in the piecewise-constant medium (distances are found by the exact
+//! voxel walk of [`super::march`]).
+
+use super::march::{Exit, transmittance_to_exit, walk};
+use crate::phase::{hg, sample_hg};
+use crate::sampling::Stream;
+use crate::volume::BaseVolume;
+use glam::DVec3;
+
+/// Weight below which Russian roulette starts (largest channel).
+const RR_THRESHOLD: f64 = 0.1;
+/// Hard cap on scattering events per path, a guard against a pathological
+/// volume (counted and reported; never reached by the presets).
+pub const MAX_EVENTS: u32 = 1_000_000;
+
+/// The result of one free flight.
+pub enum Flight {
+    /// A real collision at `p` in voxel `idx`, weights already corrected.
+    Collide {
+        /// Collision point, mm (unwrapped coordinates).
+        p: DVec3,
+        /// Voxel index.
+        idx: usize,
+    },
+    /// The photon left the slab without colliding.
+    Escape {
+        /// Which plane it crossed.
+        exit: Exit,
+        /// Crossing point, mm.
+        p: DVec3,
+    },
+}
+
+/// Samples a free flight from `p` along `d`, updating the channel weights `w`.
+#[inline]
+pub fn fly(vol: &BaseVolume, p: DVec3, d: DVec3, w: &mut [f64; 3], rng: &mut Stream) -> Flight {
+    let hero = ((rng.next() * 3.0) as usize).min(2);
+    let target = -(1.0 - rng.next()).ln();
+    let mut tau = [0.0f64; 3];
+    let mut hit: Option<(f64, usize, [f64; 3])> = None;
+    let (exit, t_end) = walk(vol, p, d, |idx, t0, t1| {
+        let s = vol.sigma_t[idx];
+        let len = t1 - t0;
+        let sh = s[hero] as f64;
+        if sh > 0.0 && tau[hero] + sh * len >= target {
+            let dt = (target - tau[hero]) / sh;
+            let mut tc = tau;
+            for c in 0..3 {
+                tc[c] += s[c] as f64 * dt;
+            }
+            hit = Some((t0 + dt, idx, [s[0] as f64, s[1] as f64, s[2] as f64]));
+            tau = tc;
+            return false;
+        }
+        for c in 0..3 {
+            tau[c] += s[c] as f64 * len;
+        }
+        true
+    });
+    let tr = [(-tau[0]).exp(), (-tau[1]).exp(), (-tau[2]).exp()];
+    match hit {
+        Some((t, idx, sigma)) => {
+            let pdf = (sigma[0] * tr[0] + sigma[1] * tr[1] + sigma[2] * tr[2]) / 3.0;
+            for c in 0..3 {
+                w[c] *= sigma[c] * tr[c] / pdf;
+            }
+            Flight::Collide { p: p + d * t, idx }
+        }
+        None => {
+            let pdf = (tr[0] + tr[1] + tr[2]) / 3.0;
+            for c in 0..3 {
+                w[c] *= tr[c] / pdf;
+            }
+            Flight::Escape { exit, p: p + d * t_end }
+        }
+    }
+}
+
+/// Where a path's tallies go: one batch's accumulators for a group of light
+/// directions (or for the core pass, a group of one), texel order
+/// `ty * TX + tx`.
+pub struct Tally<'a> {
+    /// Light directions in the group (1 for the core pass).
+    pub groups: usize,
+    /// Texels along x and y.
+    pub texels: [usize; 2],
+    /// Tile size, mm.
+    pub tile: [f64; 2],
+    /// View directions (unit, upper hemisphere) and `1 / mu_v` for each.
+    pub views: &'a [(DVec3, f64)],
+    /// Radiance accumulator `[view][texel][light in group][channel]` (the
+    /// lights of one texel side by side, so that a collision's tallies touch
+    /// few cache lines), in units of the path's weight (scaled by the caller).
+    pub radiance: &'a mut [f32],
+    /// Downward flux through the bottom plane `[light in group][texel][channel]`,
+    /// in units of the path's weight.
+    pub down: &'a mut [f64],
+}
+
+impl Tally<'_> {
+    /// Texel index of a point on a plane (x, y wrapped into the tile).
+    #[inline]
+    pub fn texel(&self, p: DVec3) -> usize {
+        let fx = (p.x / self.tile[0]).rem_euclid(1.0);
+        let fy = (p.y / self.tile[1]).rem_euclid(1.0);
+        let i = ((fx * self.texels[0] as f64) as usize).min(self.texels[0] - 1);
+        let j = ((fy * self.texels[1] as f64) as usize).min(self.texels[1] - 1);
+        j * self.texels[0] + i
+    }
+}
+
+/// Traces one photon from `p` along `d` with unit weights, tallying NEE
+/// radiance towards every view at every collision and the downward flux
+/// through the bottom plane of photons that have collided at least once.
+/// Paths end after `max_order` collisions (0: no limit but [`MAX_EVENTS`]).
+/// Returns the number of collisions.
+pub fn trace(vol: &BaseVolume, mut p: DVec3, mut d: DVec3, max_order: u32, rng: &mut Stream, tally: &mut Tally) -> u32 {
+    let max_events = if max_order == 0 { MAX_EVENTS } else { max_order.min(MAX_EVENTS) };
+    let mut w = [1.0f64; 3];
+    let nt = tally.texels[0] * tally.texels[1];
+    let mut events = 0u32;
+    loop {
+        match fly(vol, p, d, &mut w, rng) {
+            Flight::Escape { exit, p: q } => {
+                if exit == Exit::Bottom && events > 0 {
+                    let t = tally.texel(q);
+                    for c in 0..3 {
+                        tally.down[t * 3 + c] += w[c];
+                    }
+                }
+                return events;
+            }
+            Flight::Collide { p: q, idx } => {
+                events += 1;
+                p = q;
+                let alpha = vol.albedo[idx];
+                let g = vol.g[idx] as f64;
+                for c in 0..3 {
+                    w[c] *= alpha[c] as f64;
+                }
+                // Next-event estimation towards each tabulated view.
+                for (v, &(wv, inv_mu)) in tally.views.iter().enumerate() {
+                    let ph = hg(d.dot(wv), g);
+                    let (tr, t) = transmittance_to_exit(vol, p, wv);
+                    let texel = tally.texel(p + wv * t);
+                    let base = (v * nt + texel) * 3;
+                    for c in 0..3 {
+                        tally.radiance[base + c] += (w[c] * ph * tr[c] * inv_mu) as f32;
+                    }
+                }
+                let m = w[0].max(w[1]).max(w[2]);
+                if m <= 0.0 || events >= max_events {
+                    return events;
+                }
+                if m < RR_THRESHOLD {
+                    let q = m / RR_THRESHOLD;
+                    if rng.next() >= q {
+                        return events;
+                    }
+                    for c in 0..3 {
+                        w[c] /= q;
+                    }
+                }
+                d = sample_hg(d, g, rng.next2()).0;
+            }
+        }
+    }
+}
+
+/// Traces one photon of a light *group* with multiple importance sampling
+/// over the group's light directions, so that every photon contributes to
+/// every light of the group (unbiased for each).
+///
+/// Technique `k` starts at `p0` on the reference plane moving along
+/// `-lights[k]`. The first collision `x1` and the first scattered direction
+/// `d1` have, under technique `j`, the density
+/// `p_j(x1) = mean_c(sigma_c T_jc(x1)) / (A_tile mu_j)` times
+/// `hg(-w_j . d1)`; with every technique used equally often (balance
+/// heuristic), light `j`'s estimate weighs the path by
+/// `sigma_c T_jc(x1) alpha_c hg(-w_j . d1) / mean_i(p_i(x1) hg(-w_i . d1))`.
+/// The NEE at `x1` uses the marginal over `x1` alone. Everything after `x1`
+/// is shared by all lights up to that per-light factor. The transmittances
+/// `T_jc(x1)` towards every light are exact voxel walks.
+///
+/// Returns the number of collisions (0 if the photon crossed the shell
+/// unscattered: that part is computed deterministically by the caller).
+pub fn trace_group(
+    vol: &BaseVolume,
+    lights: &[DVec3],
+    k: usize,
+    p0: DVec3,
+    tile_area: f64,
+    max_order: u32,
+    rng: &mut Stream,
+    tally: &mut Tally,
+) -> u32 {
+    let g_n = lights.len();
+    let nt = tally.texels[0] * tally.texels[1];
+    let mut dummy = [1.0f64; 3];
+    let (x1, idx) = match fly(vol, p0, -lights[k], &mut dummy, rng) {
+        Flight::Escape { .. } => return 0,
+        Flight::Collide { p, idx } => (p, idx),
+    };
+    let sigma = vol.sigma_t[idx];
+    let alpha = vol.albedo[idx];
+    let g = vol.g[idx] as f64;
+    // Transmittance towards every light, and each technique's density of x1.
+    let mut tl = vec![[0.0f64; 3]; g_n];
+    let mut pdf = vec![0.0f64; g_n];
+    for j in 0..g_n {
+        tl[j] = transmittance_to_exit(vol, x1, lights[j]).0;
+        let st = (0..3).map(|c| sigma[c] as f64 * tl[j][c]).sum::<f64>() / 3.0;
+        pdf[j] = st / (tile_area * lights[j].z);
+    }
+    let q1 = pdf.iter().sum::<f64>() / g_n as f64;
+    // NEE at x1 towards every view, for every light of the group.
+    for (v, &(wv, inv_mu)) in tally.views.iter().enumerate() {
+        let (tr, t) = transmittance_to_exit(vol, x1, wv);
+        let texel = tally.texel(x1 + wv * t);
+        for j in 0..g_n {
+            let ph = hg(-lights[j].dot(wv), g);
+            let base = ((v * nt + texel) * g_n + j) * 3;
+            for c in 0..3 {
+                tally.radiance[base + c] +=
+                    (sigma[c] as f64 * tl[j][c] * alpha[c] as f64 / q1 * ph * tr[c] * inv_mu) as f32;
+            }
+        }
+    }
+    if max_order == 1 {
+        return 1;
+    }
+    // First scattered direction from technique k's phase lobe.
+    let d1 = sample_hg(-lights[k], g, rng.next2()).0;
+    let mut q = 0.0;
+    let mut ph1 = vec![0.0f64; g_n];
+    for j in 0..g_n {
+        ph1[j] = hg(-lights[j].dot(d1), g);
+        q += pdf[j] * ph1[j];
+    }
+    q /= g_n as f64;
+    // Per-light path factors, flat `[light][c]` in f32 (the tally's type).
+    let mut wj = vec![0.0f32; g_n * 3];
+    for j in 0..g_n {
+        for c in 0..3 {
+            wj[j * 3 + c] = (sigma[c] as f64 * tl[j][c] * alpha[c] as f64 * ph1[j] / q) as f32;
+        }
+    }
+    let max_events = if max_order == 0 { MAX_EVENTS } else { max_order.min(MAX_EVENTS) };
+    let (mut p, mut d) = (x1, d1);
+    let mut w = [1.0f64; 3];
+    let mut events = 1u32;
+    loop {
+        match fly(vol, p, d, &mut w, rng) {
+            Flight::Escape { exit, p: q } => {
+                if exit == Exit::Bottom {
+                    let t = tally.texel(q);
+                    for j in 0..g_n {
+                        for c in 0..3 {
+                            tally.down[(j * nt + t) * 3 + c] += wj[j * 3 + c] as f64 * w[c];
+                        }
+                    }
+                }
+                return events;
+            }
+            Flight::Collide { p: q, idx } => {
+                events += 1;
+                p = q;
+                let alpha = vol.albedo[idx];
+                let g = vol.g[idx] as f64;
+                for c in 0..3 {
+                    w[c] *= alpha[c] as f64;
+                }
+                for (v, &(wv, inv_mu)) in tally.views.iter().enumerate() {
+                    let ph = hg(d.dot(wv), g);
+                    let (tr, t) = transmittance_to_exit(vol, p, wv);
+                    let texel = tally.texel(p + wv * t);
+                    let b = [
+                        (w[0] * ph * tr[0] * inv_mu) as f32,
+                        (w[1] * ph * tr[1] * inv_mu) as f32,
+                        (w[2] * ph * tr[2] * inv_mu) as f32,
+                    ];
+                    // A rank-one update of the group's row: contiguous, vectorisable.
+                    let base0 = (v * nt + texel) * g_n * 3;
+                    let row = &mut tally.radiance[base0..base0 + g_n * 3];
+                    for (d, w3) in row.chunks_exact_mut(3).zip(wj.chunks_exact(3)) {
+                        d[0] += w3[0] * b[0];
+                        d[1] += w3[1] * b[1];
+                        d[2] += w3[2] * b[2];
+                    }
+                }
+                let m = w[0].max(w[1]).max(w[2]);
+                if m <= 0.0 || events >= max_events {
+                    return events;
+                }
+                if m < RR_THRESHOLD {
+                    let r = m / RR_THRESHOLD;
+                    if rng.next() >= r {
+                        return events;
+                    }
+                    for c in 0..3 {
+                        w[c] /= r;
+                    }
+                }
+                d = sample_hg(d, g, rng.next2()).0;
+            }
+        }
+    }
+}

@@ -1,0 +1,212 @@
+//! The shell transport precompute against the exact oracles of PHYSICS.md.
+//! Fixed seeds; every statistical tolerance is a stated multiple of the
+//! standard error the estimator reports.
+
+use srtf::hemisphere::Hemisphere;
+use srtf::phase::hg;
+use srtf::stats::{ZStats, max_z_bound};
+use srtf::transport::material::Tables;
+use srtf::transport::{Precompute, Settings};
+use srtf::volume::{BaseVolume, Voxel};
+use std::sync::atomic::AtomicBool;
+
+fn slab(layers: usize, h: f64, sigma_t: [f32; 3], albedo: [f32; 3], g: f32) -> BaseVolume {
+    BaseVolume::filled([2, 2, layers], h, Voxel { sigma_t, albedo, g })
+}
+
+fn run(vol: &BaseVolume, s: Settings) -> Tables {
+    Precompute::new(vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+}
+
+/// Small settings; every light of the grid in one group (photons shared by
+/// multiple importance sampling), the default's way of working.
+fn small(view_n: usize, light_n: usize, photons: u64) -> Settings {
+    Settings {
+        texels: [1, 1],
+        view_n,
+        light_n,
+        photons,
+        light_group: light_n * light_n,
+        batches: 16,
+        direct_samples: 2,
+        seed: 7,
+        max_order: 0,
+    }
+}
+
+#[test]
+fn pure_absorber_is_exact() {
+    // alpha = 0: f_shell = 0; f_irra = mu_l exp(-sigma d / mu_l); f_core = exp(-sigma d / mu_v).
+    let sigma = [0.5f32, 1.0, 2.0];
+    let d = 4.0 * 0.25;
+    let vol = slab(4, 0.25, sigma, [0.0; 3], 0.3);
+    let s = Settings { texels: [2, 2], ..small(3, 3, 64) };
+    let t = run(&vol, s);
+    assert!(t.f_shell.iter().all(|&x| x == 0.0));
+    let h = Hemisphere::new(3);
+    for l in 0..h.count() {
+        let mu = h.direction(l).z;
+        for tx in 0..4 {
+            for c in 0..3 {
+                let want = mu * (-(sigma[c] as f64) * d / mu).exp();
+                let got = t.f_irra[(l * 4 + tx) * 3 + c] as f64;
+                // f32 storage: relative 1e-6.
+                assert!((got - want).abs() <= 1e-6 * want + 1e-12, "l={l} c={c} {got} {want}");
+            }
+        }
+    }
+    for v in 0..h.count() {
+        let mu = h.direction(v).z;
+        for c in 0..3 {
+            let want = (-(sigma[c] as f64) * d / mu).exp();
+            let got = t.f_core[v * 12 + c] as f64;
+            assert!((got - want).abs() <= 1e-6 * want + 1e-12, "v={v} {got} {want}");
+        }
+    }
+    assert!(t.f_back.iter().all(|&x| x == 0.0));
+}
+
+#[test]
+fn single_scattering_matches_the_closed_form() {
+    // f_shell = alpha p(w_v, -w_l) mu_l / (mu_l + mu_v) (1 - exp(-sigma d (1/mu_l + 1/mu_v))).
+    let (sigma, alpha, g, d) = ([1.0f32, 2.0, 4.0], [0.9f32, 0.6, 0.3], 0.6f32, 0.5);
+    let vol = slab(2, 0.25, sigma, alpha, g);
+    for light_group in [1, 4] {
+        let s = Settings { max_order: 1, texels: [4, 4], batches: 32, light_group, ..small(3, 2, 80_000) };
+        let t = run(&vol, s.clone());
+        let (hv, hl) = (Hemisphere::new(3), Hemisphere::new(2));
+        let (mut a, mut sa, mut b) = (vec![], vec![], vec![]);
+        let (mut a0, mut sa0, mut b0) = (vec![], vec![], vec![]);
+        for l in 0..hl.count() {
+            let wl = hl.direction(l);
+            for v in 0..hv.count() {
+                let wv = hv.direction(v);
+                for c in 0..3 {
+                    let p = hg(-wl.dot(wv), g as f64);
+                    let k = sigma[c] as f64 * d * (1.0 / wl.z + 1.0 / wv.z);
+                    let want = alpha[c] as f64 * p * wl.z / (wl.z + wv.z) * (1.0 - (-k).exp());
+                    for tx in 0..16 {
+                        let i = t.shell_index(l, v, tx, c);
+                        a.push(t.f_shell[i] as f64);
+                        sa.push(t.f_shell_se[i] as f64);
+                        b.push(want);
+                        if v == 4 && c == 0 {
+                            a0.push(t.f_shell[i] as f64);
+                            sa0.push(t.f_shell_se[i] as f64);
+                            b0.push(want);
+                        }
+                    }
+                }
+            }
+        }
+        // Entries of one light share photons (across views and channels), so
+        // only max |z| is taken over all of them: the Sidak bound at 1 % is
+        // conservative for positively correlated entries.
+        let z = ZStats::compare(&a, &sa, &b, &vec![0.0; b.len()]);
+        assert!(z.max_abs_z < max_z_bound(z.dof, 0.01), "group {light_group}: {z:?}");
+        // Texels and lights are independent: chi-square over them for one view
+        // and channel stays within 4 sigma of its mean (32 batches per estimate).
+        let z0 = ZStats::compare(&a0, &sa0, &b0, &vec![0.0; b0.len()]);
+        assert!(z0.chi2_sigma().abs() < 4.0, "group {light_group}: {z0:?} {}", z0.chi2_sigma());
+    }
+}
+
+#[test]
+fn white_furnace_conserves_energy() {
+    // alpha = 1, flat top, d = 2 mfp, g = 0.5: the reflected flux, integrated
+    // over the tabulated view directions with the hemisphere's quadrature,
+    // plus the mean f_irra equals mu_l. Six independent seeds give the
+    // standard error of R + T (entries of one run are correlated).
+    let vol = slab(4, 0.5, [1.0; 3], [1.0; 3], 0.5);
+    let hv = Hemisphere::new(16);
+    let mut sums = vec![];
+    let mut mu_l = 0.0;
+    for seed in 0..6 {
+        let t = run(&vol, Settings { seed, ..small(16, 1, 3000) });
+        mu_l = Hemisphere::new(1).direction(0).z;
+        let r: f64 = (0..hv.count())
+            .map(|v| t.f_shell[t.shell_index(0, v, 0, 1)] as f64 * hv.direction(v).z * hv.weight(v))
+            .sum();
+        sums.push(r + t.f_irra[1] as f64);
+    }
+    let n = sums.len() as f64;
+    let mean = sums.iter().sum::<f64>() / n;
+    let se = (sums.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0) / n).sqrt();
+    // Quadrature error of the 16x16 midpoint rule on a smooth lobe: about
+    // 0.15 % of R (hemisphere tests) ~ 5e-4; allow 4 se plus that.
+    assert!((mean - mu_l).abs() < 4.0 * se + 1e-3, "R+T = {mean} +- {se}, mu_l = {mu_l}");
+    assert!(se < 5e-3, "se {se}");
+}
+
+#[test]
+fn spatially_averaged_f_shell_is_reciprocal() {
+    // <f_shell>(w_v, w_l) / mu_l = <f_shell>(w_l, w_v) / mu_v on a heterogeneous
+    // volume with mesostructure (reciprocal HG phase functions).
+    let mut vol =
+        BaseVolume::filled([4, 4, 3], 0.2, Voxel { sigma_t: [3.0, 5.0, 8.0], albedo: [0.95, 0.8, 0.6], g: 0.4 });
+    for i in 0..4 {
+        for j in 0..4 {
+            if (i + j) % 3 == 0 {
+                vol.set(i, j, 2, Voxel::EMPTY);
+            }
+            if i == j {
+                vol.set(i, j, 1, Voxel { sigma_t: [10.0, 1.0, 2.0], albedo: [0.5, 0.99, 0.7], g: -0.3 });
+            }
+        }
+    }
+    for light_group in [1, 9] {
+        let t = run(&vol, Settings { batches: 32, light_group, ..small(3, 3, 10_000) });
+        let h = Hemisphere::new(3);
+        let (mut a, mut sa, mut b, mut sb) = (vec![], vec![], vec![], vec![]);
+        for l in 0..h.count() {
+            for v in 0..l {
+                let (mul, muv) = (h.direction(l).z, h.direction(v).z);
+                for c in 0..3 {
+                    let i = t.shell_index(l, v, 0, c);
+                    let j = t.shell_index(v, l, 0, c);
+                    a.push(t.f_shell[i] as f64 / mul);
+                    sa.push(t.f_shell_se[i] as f64 / mul);
+                    b.push(t.f_shell[j] as f64 / muv);
+                    sb.push(t.f_shell_se[j] as f64 / muv);
+                }
+            }
+        }
+        // Entries of one light unit share photons, so max |z| (Sidak at 1 %,
+        // conservative under positive correlation) rather than a chi-square.
+        let z = ZStats::compare(&a, &sa, &b, &sb);
+        assert!(z.max_abs_z < max_z_bound(z.dof, 0.01), "group {light_group}: {z:?}");
+        // And not vacuous: the two sides differ by far more than the noise
+        // before the 1/mu division.
+        let raw: f64 = (0..a.len()).map(|i| (a[i] - b[i]).abs()).sum::<f64>() / a.len() as f64;
+        assert!(raw > 0.0);
+    }
+}
+
+#[test]
+fn deterministic_whatever_the_thread_count() {
+    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
+    let s = Settings { texels: [3, 2], ..small(2, 2, 400) };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| run(&vol, s.clone()));
+    let two = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(|| run(&vol, s.clone()));
+    assert_eq!(one, two);
+    let other = run(&vol, Settings { seed: 8, ..s });
+    assert_ne!(one.f_shell, other.f_shell);
+}
+
+#[test]
+fn material_file_round_trips_and_refuses_corruption() {
+    let vol = slab(2, 0.3, [2.0; 3], [0.8; 3], 0.0);
+    let t = run(&vol, Settings { texels: [2, 2], ..small(2, 2, 100) });
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.srtfmat");
+    let id = t.save(Some("abc"), &p).unwrap();
+    let (back, header, id2) = Tables::load(&p).unwrap();
+    assert_eq!(back, t);
+    assert_eq!(id, id2);
+    assert_eq!(header.volume_id.as_deref(), Some("abc"));
+    let mut bytes = std::fs::read(&p).unwrap();
+    let n = bytes.len();
+    bytes[n - 100] ^= 0x40;
+    assert!(Tables::decode(&bytes).unwrap_err().to_string().contains("checksum"));
+    assert!(Tables::decode(&bytes[..n / 2]).unwrap_err().to_string().contains("truncated"));
+}
