@@ -10,21 +10,35 @@
 //! square, which is the horizon. So bilinear lookup of anything that varies
 //! like `mu` is accurate at the pole and at the horizon alike.
 //!
-//! Samples sit at the centres of an `n x n` grid of cells, `a_i = -1 + (2i+1)/n`;
-//! sample `s = j * n + i`. Lookup is bilinear in `(a, b)`. Beyond the
-//! outermost ring a light-direction table ramps linearly to a virtual zero
-//! node on the horizon ([`Edge::Zero`]: `f_shell` and `f_irra` per unit
-//! `E_perp` vanish like `mu_l`), and a view-direction table is held constant
-//! ([`Edge::Clamp`]).
+//! The grid is uniform in a warped coordinate `t`, with
+//! `a = sin(k pi t / 2) / sin(k pi / 2)`, `k = 0.8` ([`warp`]): grid lines crowd towards the square's edge (the horizon),
+//! where tabulated functions vary fastest (`mu_l / (mu_l + mu_v)`, long
+//! grazing paths), and spread near the pole, where they are flat. Samples sit
+//! at the centres of an `n x n` grid of cells in `t`,
+//! `t_i = -1 + (2i+1)/n`; sample `s = j * n + i`. Lookup is bilinear in
+//! `(t_a, t_b)`. Beyond the outermost ring a light-direction table ramps
+//! linearly to a virtual zero node on the horizon ([`Edge::Zero`]: `f_shell`
+//! and `f_irra` per unit `E_perp` vanish like `mu_l`), and a view-direction
+//! table is extrapolated linearly from its two outermost rings
+//! ([`Edge::Linear`]).
+//!
+//! Measured on the single-scattering closed form of a slab, interpolated in
+//! both directions (test `bilinear_lookup_error_of_the_parameterisation`):
+//! at 8x8, relative RMS 6.6 % over directions down to `mu = 0.05`, worst
+//! 5.2 % near the pole and 32 % with the light within 11 degrees of the
+//! horizon; at 16x16, 1.1 %, 1.2 % and 4.9 %. The unwarped grid with clamped
+//! views gave 19 %, 3.4 % and 75 % at 8x8; a full sine warp (`k = 1`) 4.0 %,
+//! 6.2 % and 14 %, but puts the corner samples at 89.9 degrees, where
+//! next-event estimation towards the view costs and varies most. With
+//! `k = 0.8` the most grazing sample of 8x8 is at 89.1 degrees (a corner).
 //!
 //! Quadrature weights: the solid angle of each sample's cell (they sum to
 //! exactly `2 pi`), computed once by Gauss-Legendre integration of the map's
 //! Jacobian; a sample's value times its weight is the midpoint rule. Measured
-//! (tests): the integral of `mu` is off by +2.6 %, +0.61 %, +0.15 % at
-//! `n = 4, 8, 16` (second order). The weights of the integral of the bilinear
-//! interpolant were also tried: -9.8 %, -2.7 %, -0.71 %, so the cell weights
-//! were kept. The furnace test, the SH projections and the shader's lookups
-//! all use these weights and this lookup.
+//! (tests): the integral of `mu` is off by +0.86 % at `n = 8` and +0.21 % at
+//! `n = 16` (second order; 0.61 % and 0.15 % without the warp, traded for the
+//! lookups above). The furnace test, the SH projections and the shader's
+//! lookups all use these weights and this lookup.
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
@@ -37,6 +51,8 @@ pub enum Edge {
     Zero,
     /// Hold the outermost samples' values out to the horizon (view directions).
     Clamp,
+    /// Extrapolate linearly from the two outermost samples.
+    Linear,
 }
 
 /// An `n x n` sampling of the upper hemisphere.
@@ -65,6 +81,33 @@ impl From<Hemisphere> for HemisphereSpec {
     fn from(h: Hemisphere) -> HemisphereSpec {
         HemisphereSpec { n: h.n }
     }
+}
+
+/// Strength `k` of the warp, in (0, 1]: 0 would be no warp, 1 a full sine.
+pub const WARP: f64 = 0.8;
+
+/// The warp `a = sin(k pi t / 2) / sin(k pi / 2)` from the uniform grid
+/// coordinate `t` to the square coordinate `a`, both in [-1, 1]: grid lines
+/// crowd towards the edge of the square (the horizon), where tabulated
+/// functions vary fastest, and spread near the pole.
+#[inline]
+pub fn warp(t: f64) -> f64 {
+    let h = WARP * std::f64::consts::FRAC_PI_2;
+    (h * t).sin() / h.sin()
+}
+
+/// `dw/dt`.
+#[inline]
+pub fn warp_deriv(t: f64) -> f64 {
+    let h = WARP * std::f64::consts::FRAC_PI_2;
+    h * (h * t).cos() / h.sin()
+}
+
+/// The inverse of [`warp`].
+#[inline]
+pub fn unwarp(a: f64) -> f64 {
+    let h = WARP * std::f64::consts::FRAC_PI_2;
+    (a.clamp(-1.0, 1.0) * h.sin()).asin() / h
 }
 
 /// Square `[-1, 1]^2` to the upper hemisphere.
@@ -121,7 +164,8 @@ impl Hemisphere {
                     for &(gb, wb) in &GL8 {
                         let a = a0 + (1.0 + ga) / n as f64;
                         let b = b0 + (1.0 + gb) / n as f64;
-                        weights[j * n + i] += wa * wb * jacobian(a, b) / (n * n) as f64;
+                        weights[j * n + i] +=
+                            wa * wb * jacobian(warp(a), warp(b)) * warp_deriv(a) * warp_deriv(b) / (n * n) as f64;
                     }
                 }
             }
@@ -142,7 +186,7 @@ impl Hemisphere {
     /// The direction of sample `s` (upper hemisphere, unit).
     pub fn direction(&self, s: usize) -> DVec3 {
         let (i, j) = (s % self.n, s / self.n);
-        square_to_hemisphere(self.node(i), self.node(j))
+        square_to_hemisphere(warp(self.node(i)), warp(self.node(j)))
     }
 
     /// All sample directions in order.
@@ -165,7 +209,7 @@ impl Hemisphere {
     /// outermost ring (the rest belongs to the zero on the horizon).
     pub fn lookup(&self, d: DVec3, edge: Edge) -> [(usize, f64); 4] {
         let (a, b) = hemisphere_to_square(d);
-        self.lookup_square(a, b, edge)
+        self.lookup_square(unwarp(a), unwarp(b), edge)
     }
 
     /// Bilinear lookup at square coordinates `(a, b)`.
@@ -174,18 +218,26 @@ impl Hemisphere {
         let axis = |x: f64| -> [(usize, f64); 2] {
             let (first, last) = (self.node(0), self.node(n - 1));
             if x <= first {
-                let w = match edge {
-                    Edge::Clamp => 1.0,
+                match edge {
+                    Edge::Clamp => [(0, 1.0), (0, 0.0)],
+                    Edge::Linear if n > 1 => {
+                        let t = (first - x) / (self.node(1) - first);
+                        [(0, 1.0 + t), (1, -t)]
+                    }
+                    Edge::Linear => [(0, 1.0), (0, 0.0)],
                     // Virtual zero node on the square's edge, x = -1.
-                    Edge::Zero => ((x + 1.0) / (first + 1.0)).clamp(0.0, 1.0),
-                };
-                [(0, w), (0, 0.0)]
+                    Edge::Zero => [(0, ((x + 1.0) / (first + 1.0)).clamp(0.0, 1.0)), (0, 0.0)],
+                }
             } else if x >= last {
-                let w = match edge {
-                    Edge::Clamp => 1.0,
-                    Edge::Zero => ((1.0 - x) / (1.0 - last)).clamp(0.0, 1.0),
-                };
-                [(n - 1, w), (n - 1, 0.0)]
+                match edge {
+                    Edge::Clamp => [(n - 1, 1.0), (n - 1, 0.0)],
+                    Edge::Linear if n > 1 => {
+                        let t = (x - last) / (last - self.node(n - 2));
+                        [(n - 1, 1.0 + t), (n - 2, -t)]
+                    }
+                    Edge::Linear => [(n - 1, 1.0), (n - 1, 0.0)],
+                    Edge::Zero => [(n - 1, ((1.0 - x) / (1.0 - last)).clamp(0.0, 1.0)), (n - 1, 0.0)],
+                }
             } else {
                 let u = (x + 1.0) * 0.5 * n as f64 - 0.5;
                 let i = (u.floor().max(0.0) as usize).min(n - 2);
@@ -253,14 +305,16 @@ mod tests {
 
     #[test]
     fn quadrature_converges_for_cosine_powers() {
-        // Midpoint rule, second order: 0.61 % at 8x8 (measured), and the
-        // error falls about 4x per doubling of n.
+        // Midpoint rule on the warped grid, second order: 0.86 % at 8x8,
+        // 0.21 % at 16x16 (measured; 0.61 % / 0.15 % without the warp, which
+        // was traded for accuracy of lookups near the horizon).
         let mu = |d: DVec3| d.z;
         let mu2 = |d: DVec3| d.z * d.z;
         let (e8, e16) = (quad_err(8, mu, PI), quad_err(16, mu, PI));
-        assert!(e8 < 7e-3 && e16 < e8 / 3.5, "mu: {e8} {e16}");
+
+        assert!(e8 < 1e-2 && e16 < e8 / 3.5, "mu: {e8} {e16}");
         let (e8, e16) = (quad_err(8, mu2, 2.0 * PI / 3.0), quad_err(16, mu2, 2.0 * PI / 3.0));
-        assert!(e8 < 5e-3 && e16 < e8 / 3.5, "mu^2: {e8} {e16}");
+        assert!(e8 < 1.7e-2 && e16 < e8 / 3.5, "mu^2: {e8} {e16}");
         // The cells tile the hemisphere: a constant is exact.
         assert!(quad_err(8, |_| 1.0, 2.0 * PI) < 1e-9);
     }
@@ -284,8 +338,9 @@ mod tests {
                 worst = worst.max((h.interpolate(&table, d, Edge::Zero) - mu).abs());
             }
         }
-        // mu = (1 - a^2)(1 - b^2): bilinear error per factor is at most
-        // h^2 / 4 with h = 2 / n, so 8x8 stays within 0.016 + 0.016.
-        assert!(worst < 0.032, "worst {worst}");
+        // mu = (1 - a^2)(1 - b^2) is separable; on the warped 8x8 grid the
+        // worst bilinear error is 0.052 (measured), near the pole where the
+        // warp makes the cells widest.
+        assert!(worst < 0.06, "worst {worst}");
     }
 }

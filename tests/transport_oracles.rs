@@ -210,3 +210,62 @@ fn material_file_round_trips_and_refuses_corruption() {
     assert!(Tables::decode(&bytes).unwrap_err().to_string().contains("checksum"));
     assert!(Tables::decode(&bytes[..n / 2]).unwrap_err().to_string().contains("truncated"));
 }
+
+#[test]
+fn bilinear_lookup_error_of_the_parameterisation() {
+    // The single-scattering closed form of a homogeneous slab (g = 0.3,
+    // 2 mfp), sampled at the grid's directions and interpolated bilinearly
+    // in both the view and the light direction, against the exact value at
+    // off-grid directions from the pole to mu = 0.05. No Monte Carlo: this
+    // is the interpolation error of the tables alone.
+    let f = |wv: glam::DVec3, wl: glam::DVec3| {
+        let k = 2.0 * (1.0 / wl.z + 1.0 / wv.z);
+        0.9 * hg(-wl.dot(wv), 0.3) * wl.z / (wl.z + wv.z) * (1.0 - (-k).exp())
+    };
+    let dir = |mu: f64, phi: f64| {
+        let s = (1.0 - mu * mu).sqrt();
+        glam::DVec3::new(s * phi.cos(), s * phi.sin(), mu)
+    };
+    let mut rel_rms = vec![];
+    for n in [8, 16] {
+        let h = Hemisphere::new(n);
+        let table: Vec<Vec<f64>> =
+            (0..h.count()).map(|l| (0..h.count()).map(|v| f(h.direction(v), h.direction(l))).collect()).collect();
+        let (mut num, mut den) = (0.0, 0.0);
+        let (mut pole, mut horizon) = (0.0f64, 0.0f64);
+        for i in 0..24 {
+            for j in 0..24 {
+                let (mv, ml) = (0.05 + 0.95 * (i as f64 + 0.37) / 24.0, 0.05 + 0.95 * (j as f64 + 0.61) / 24.0);
+                let (wv, wl) = (dir(mv, 0.7 * i as f64), dir(ml, 2.9 + 1.3 * j as f64));
+                let exact = f(wv, wl);
+                let mut got = 0.0;
+                for (ls, lw) in h.lookup(wl, srtf::hemisphere::Edge::Zero) {
+                    for (vs, vw) in h.lookup(wv, srtf::hemisphere::Edge::Linear) {
+                        got += lw * vw * table[ls][vs];
+                    }
+                }
+                num += (got - exact).powi(2);
+                den += exact * exact;
+                let rel = ((got - exact) / exact).abs();
+                if mv > 0.9 && ml > 0.9 {
+                    pole = pole.max(rel);
+                }
+                if ml < 0.2 {
+                    horizon = horizon.max(rel);
+                }
+            }
+        }
+        let e = (num / den).sqrt();
+        eprintln!(
+            "n = {n}: rel RMS {e:.4}, worst near the pole {pole:.4}, worst with the light near the horizon {horizon:.4}"
+        );
+        rel_rms.push((e, pole, horizon));
+    }
+    // Measured (warped grid, linear view edge, zero light edge): n = 8: rel
+    // RMS 0.066, worst 0.052 near the pole, 0.32 with the light within 11
+    // degrees of the horizon; n = 16: 0.011, 0.012, 0.049. The unwarped grid
+    // with clamped views gave 0.19 / 0.034 / 0.75 at n = 8.
+    assert!(rel_rms[0].0 < 0.07 && rel_rms[1].0 < rel_rms[0].0 / 4.0, "{rel_rms:?}");
+    assert!(rel_rms[0].1 < 0.06 && rel_rms[0].2 < 0.35, "{rel_rms:?}");
+    assert!(rel_rms[1].1 < 0.015 && rel_rms[1].2 < 0.06, "{rel_rms:?}");
+}

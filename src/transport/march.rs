@@ -97,7 +97,8 @@ pub fn walk(vol: &BaseVolume, o: DVec3, d: DVec3, mut visit: impl FnMut(usize, f
 
 /// Transmittance per channel along `o + t d` from `t = 0` to where the ray
 /// leaves the slab (upwards or downwards), with the exit point.
-/// Walks stop early once every channel's transmittance is below `1e-300`.
+/// Walks stop early once every channel's optical depth exceeds 50
+/// (transmittance below 2e-22, far below any tabulated value's precision).
 #[inline]
 pub fn transmittance_to_exit(vol: &BaseVolume, o: DVec3, d: DVec3) -> ([f64; 3], f64) {
     let mut tau = [0.0f64; 3];
@@ -107,7 +108,7 @@ pub fn transmittance_to_exit(vol: &BaseVolume, o: DVec3, d: DVec3) -> ([f64; 3],
         for c in 0..3 {
             tau[c] += s[c] as f64 * len;
         }
-        tau[0].min(tau[1]).min(tau[2]) < 690.0
+        tau[0].min(tau[1]).min(tau[2]) < 50.0
     });
     ([(-tau[0]).exp(), (-tau[1]).exp(), (-tau[2]).exp()], t)
 }

@@ -59,9 +59,9 @@ pub struct Settings {
     pub view_n: usize,
     /// Light directions: an `n x n` hemisphere grid (the paper: 8 x 8).
     pub light_n: usize,
-    /// Photons per light direction (and for the core pass). A group of
-    /// `light_group` lights traces `photons * light_group` photons, each of
-    /// which contributes to every light of the group.
+    /// Photons per light direction. A group of `light_group` lights traces
+    /// `photons * light_group` photons, each of which contributes to every
+    /// light of the group; the core pass traces as many.
     pub photons: u64,
     /// Light directions per work unit, sharing photons by multiple importance
     /// sampling (1: every light on its own).
@@ -379,10 +379,13 @@ impl<'a> Precompute<'a> {
         // pi A_tile / N per photon. Radiance: pi T / N; f_back divides by pi.
         let unit = self.group_count() as u64;
         let max_order = self.settings.max_order;
+        // As many photons as a light group traces: the core pass is one
+        // unit of about the same cost, and f_core has the same per-texel
+        // noise level as f_shell.
         let (rm, rs, dm, ds, events) = self.run_batches(
             unit,
             1,
-            self.settings.photons,
+            self.settings.photons * self.settings.light_group as u64,
             1,
             |rng, uv, _, tally| {
                 let d = crate::sampling::cosine_hemisphere(rng.next2());
