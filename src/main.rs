@@ -15,8 +15,17 @@ struct Cli {
 enum Command {
     /// Shell transport precompute: a base volume in, a material asset out.
     Precompute(Box<cli::precompute::Args>),
+    /// Benchmarks that report run time against error.
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Brute-force volumetric path tracer: the ground truth for a scene document.
     Reference(cli::reference::Args),
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// The shell transport precompute: wall time and error at several budgets.
+    Precompute(cli::bench::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -27,5 +36,6 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Precompute(a) => cli::precompute::run(*a),
         Command::Reference(a) => cli::reference::run(a),
+        Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
     }
 }

@@ -269,3 +269,34 @@ fn bilinear_lookup_error_of_the_parameterisation() {
     assert!(rel_rms[0].1 < 0.06 && rel_rms[0].2 < 0.35, "{rel_rms:?}");
     assert!(rel_rms[1].1 < 0.015 && rel_rms[1].2 < 0.06, "{rel_rms:?}");
 }
+
+#[test]
+fn checkpointed_units_resume_to_the_same_result() {
+    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
+    let s = Settings { texels: [3, 2], light_group: 2, ..small(2, 2, 200) };
+    let pre = Precompute::new(&vol, s.clone()).unwrap();
+    let whole = pre.run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    // A first run computes and saves every unit; deleting one unit's file
+    // stands for a run killed before that unit finished.
+    let first = pre.run_checkpointed(Some(dir.path()), &|_| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(first, whole);
+    let key = pre.key();
+    let gone = srtf::transport::checkpoint::path(dir.path(), &key, 1);
+    std::fs::remove_file(&gone).unwrap();
+    let resumed = pre.run_checkpointed(Some(dir.path()), &|_| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(resumed, whole);
+    assert!(gone.exists());
+    // A corrupt checkpoint is ignored (recomputed), never trusted.
+    let p0 = srtf::transport::checkpoint::path(dir.path(), &key, 0);
+    let mut bytes = std::fs::read(&p0).unwrap();
+    let n = bytes.len();
+    bytes[n - 40] ^= 1;
+    std::fs::write(&p0, &bytes).unwrap();
+    assert!(srtf::transport::checkpoint::load(dir.path(), &key, 0).is_err());
+    let again = pre.run_checkpointed(Some(dir.path()), &|_| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(again, whole);
+    // Other settings give another key: nothing is shared.
+    let other = Precompute::new(&vol, Settings { seed: 99, ..s }).unwrap();
+    assert_ne!(other.key(), key);
+}

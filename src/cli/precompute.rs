@@ -62,6 +62,10 @@ pub struct Args {
     /// Seed of the transport's random streams.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Save every finished work unit under this directory and reuse the ones
+    /// already there: an interrupted run resumes where it stopped.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -126,7 +130,8 @@ pub fn run(a: Args) -> Result<()> {
     );
     let bar = super::progress::bar(pre.total_batches(), "shell transport");
     let start = Instant::now();
-    let tables = pre.run(&|p| bar.set_position(p.done), &AtomicBool::new(false))?;
+    let tables =
+        pre.run_checkpointed(a.checkpoint.as_deref(), &|p| bar.set_position(p.done), &AtomicBool::new(false))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let id = tables.save(vol_id.as_deref(), &a.output)?;

@@ -35,6 +35,7 @@
 //! same whatever the thread count, and units can be run, checkpointed and
 //! resumed independently (see [`Precompute::run_unit`]).
 
+pub mod checkpoint;
 pub mod march;
 pub mod material;
 pub mod photon;
@@ -80,7 +81,7 @@ pub struct Settings {
 }
 
 fn default_group() -> usize {
-    16
+    64
 }
 
 impl Default for Settings {
@@ -89,10 +90,10 @@ impl Default for Settings {
             texels: [64, 64],
             view_n: 8,
             light_n: 8,
-            photons: 200_000,
-            light_group: 16,
+            photons: 4000,
+            light_group: 64,
             batches: 16,
-            direct_samples: 4,
+            direct_samples: 3,
             seed: 1,
             max_order: 0,
         }
@@ -250,9 +251,19 @@ impl<'a> Precompute<'a> {
         let tile = self.vol.tile_size();
         let mut events = 0u64;
         // One batch: an independent estimate from photons lo..hi.
+        // Accumulators are large (groups x views x texels x 3): reuse them
+        // across batches instead of paying page faults for fresh ones.
+        let pool: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
         let batch = |b: u64| -> (Vec<f32>, Vec<f64>, u64, f64) {
             let (lo, hi) = (b * photons / s.batches as u64, (b + 1) * photons / s.batches as u64);
-            let mut radiance = vec![0.0f32; groups * nv * nt * 3];
+            let reused = pool.lock().expect("pool lock").pop();
+            let mut radiance = match reused {
+                Some(mut r) => {
+                    r.fill(0.0);
+                    r
+                }
+                None => vec![0.0f32; groups * nv * nt * 3],
+            };
             let mut down = vec![0.0f64; groups * nt * 3];
             let mut events = 0u64;
             {
@@ -297,6 +308,7 @@ impl<'a> Precompute<'a> {
             let results: Vec<_> = (b0..b1).into_par_iter().map(batch).collect();
             for (radiance, mut down, e, n) in results {
                 rad_stats.add_scaled(&radiance, scales.0 / n);
+                pool.lock().expect("pool lock").push(radiance);
                 down.iter_mut().for_each(|x| *x *= scales.1 / n);
                 down_stats.add(&down);
                 events += e;
@@ -481,15 +493,56 @@ impl<'a> Precompute<'a> {
         progress: &(dyn Fn(Progress) + Sync),
         cancel: &AtomicBool,
     ) -> Result<material::Tables, TransportError> {
+        self.run_checkpointed(None, progress, cancel)
+    }
+
+    /// The key of this computation: BLAKE3 of the volume's content and the
+    /// settings. Checkpoints are only reused under the same key.
+    pub fn key(&self) -> String {
+        let mut h = blake3::Hasher::new();
+        h.update(&crate::volume::format::encode(self.vol, None));
+        h.update(serde_json::to_string(&self.settings).expect("settings serialise").as_bytes());
+        h.finalize().to_hex().to_string()
+    }
+
+    /// Like [`Precompute::run`], but with `checkpoints` given, every finished
+    /// unit is saved there and units already saved are loaded instead of
+    /// being computed again (a cancelled or killed run resumes).
+    pub fn run_checkpointed(
+        &self,
+        checkpoints: Option<&std::path::Path>,
+        progress: &(dyn Fn(Progress) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<material::Tables, TransportError> {
         let done = AtomicU64::new(0);
         let total = self.total_batches();
         let tick = || {
             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(Progress { done: d, total });
         };
+        let key = checkpoints.map(|_| self.key());
         let units: Vec<Unit> = (0..self.unit_count())
             .into_par_iter()
-            .map(|u| self.run_unit(u, &tick, cancel))
+            .map(|u| {
+                if let (Some(dir), Some(key)) = (checkpoints, &key) {
+                    match checkpoint::load(dir, key, u) {
+                        Ok(Some(unit)) => {
+                            for _ in 0..self.settings.batches {
+                                tick();
+                            }
+                            return Ok::<Unit, TransportError>(unit);
+                        }
+                        Ok(None) => {}
+                        Err(e) => tracing::warn!(unit = u, error = %e, "ignoring a bad checkpoint"),
+                    }
+                }
+                let unit = self.run_unit(u, &tick, cancel)?;
+                if let (Some(dir), Some(key)) = (checkpoints, &key) {
+                    checkpoint::save(dir, key, u, &unit)
+                        .map_err(|e| TransportError::Settings(format!("saving a checkpoint: {e}")))?;
+                }
+                Ok(unit)
+            })
             .collect::<Result<_, _>>()?;
         Ok(self.assemble(units))
     }
