@@ -122,18 +122,37 @@ impl Tally<'_> {
 /// through the bottom plane of photons that have collided at least once.
 /// Paths end after `max_order` collisions (0: no limit but [`MAX_EVENTS`]).
 /// Returns the number of collisions.
-pub fn trace(vol: &BaseVolume, mut p: DVec3, mut d: DVec3, max_order: u32, rng: &mut Stream, tally: &mut Tally) -> u32 {
+pub fn trace(vol: &BaseVolume, p: DVec3, d: DVec3, max_order: u32, rng: &mut Stream, tally: &mut Tally) -> u32 {
+    follow(vol, p, d, &[1.0; 3], 0, max_order, rng, tally)
+}
+
+/// Follows a path from `p` along `d` after `events` collisions: free flights,
+/// NEE towards every view at every collision and the downward flux through
+/// the bottom plane (once the path has collided), each tally multiplied by
+/// the per-light factors `wj` (`[light][c]`, one light per tally group).
+fn follow(
+    vol: &BaseVolume,
+    mut p: DVec3,
+    mut d: DVec3,
+    wj: &[f32],
+    mut events: u32,
+    max_order: u32,
+    rng: &mut Stream,
+    tally: &mut Tally,
+) -> u32 {
     let max_events = if max_order == 0 { MAX_EVENTS } else { max_order.min(MAX_EVENTS) };
-    let mut w = [1.0f64; 3];
+    let g_n = wj.len() / 3;
     let nt = tally.texels[0] * tally.texels[1];
-    let mut events = 0u32;
+    let mut w = [1.0f64; 3];
     loop {
         match fly(vol, p, d, &mut w, rng) {
             Flight::Escape { exit, p: q } => {
                 if exit == Exit::Bottom && events > 0 {
                     let t = tally.texel(q);
-                    for c in 0..3 {
-                        tally.down[t * 3 + c] += w[c];
+                    for j in 0..g_n {
+                        for c in 0..3 {
+                            tally.down[(j * nt + t) * 3 + c] += wj[j * 3 + c] as f64 * w[c];
+                        }
                     }
                 }
                 return events;
@@ -151,9 +170,18 @@ pub fn trace(vol: &BaseVolume, mut p: DVec3, mut d: DVec3, max_order: u32, rng: 
                     let ph = hg(d.dot(wv), g);
                     let (tr, t) = transmittance_to_exit(vol, p, wv);
                     let texel = tally.texel(p + wv * t);
-                    let base = (v * nt + texel) * 3;
-                    for c in 0..3 {
-                        tally.radiance[base + c] += (w[c] * ph * tr[c] * inv_mu) as f32;
+                    let b = [
+                        (w[0] * ph * tr[0] * inv_mu) as f32,
+                        (w[1] * ph * tr[1] * inv_mu) as f32,
+                        (w[2] * ph * tr[2] * inv_mu) as f32,
+                    ];
+                    // A rank-one update of the group's row: contiguous, vectorisable.
+                    let base0 = (v * nt + texel) * g_n * 3;
+                    let row = &mut tally.radiance[base0..base0 + g_n * 3];
+                    for (dst, w3) in row.chunks_exact_mut(3).zip(wj.chunks_exact(3)) {
+                        dst[0] += w3[0] * b[0];
+                        dst[1] += w3[1] * b[1];
+                        dst[2] += w3[2] * b[2];
                     }
                 }
                 let m = w[0].max(w[1]).max(w[2]);
@@ -161,12 +189,12 @@ pub fn trace(vol: &BaseVolume, mut p: DVec3, mut d: DVec3, max_order: u32, rng: 
                     return events;
                 }
                 if m < RR_THRESHOLD {
-                    let q = m / RR_THRESHOLD;
-                    if rng.next() >= q {
+                    let r = m / RR_THRESHOLD;
+                    if rng.next() >= r {
                         return events;
                     }
                     for c in 0..3 {
-                        w[c] /= q;
+                        w[c] /= r;
                     }
                 }
                 d = sample_hg(d, g, rng.next2()).0;
@@ -253,64 +281,5 @@ pub fn trace_group(
             wj[j * 3 + c] = (sigma[c] as f64 * tl[j][c] * alpha[c] as f64 * ph1[j] / q) as f32;
         }
     }
-    let max_events = if max_order == 0 { MAX_EVENTS } else { max_order.min(MAX_EVENTS) };
-    let (mut p, mut d) = (x1, d1);
-    let mut w = [1.0f64; 3];
-    let mut events = 1u32;
-    loop {
-        match fly(vol, p, d, &mut w, rng) {
-            Flight::Escape { exit, p: q } => {
-                if exit == Exit::Bottom {
-                    let t = tally.texel(q);
-                    for j in 0..g_n {
-                        for c in 0..3 {
-                            tally.down[(j * nt + t) * 3 + c] += wj[j * 3 + c] as f64 * w[c];
-                        }
-                    }
-                }
-                return events;
-            }
-            Flight::Collide { p: q, idx } => {
-                events += 1;
-                p = q;
-                let alpha = vol.albedo[idx];
-                let g = vol.g[idx] as f64;
-                for c in 0..3 {
-                    w[c] *= alpha[c] as f64;
-                }
-                for (v, &(wv, inv_mu)) in tally.views.iter().enumerate() {
-                    let ph = hg(d.dot(wv), g);
-                    let (tr, t) = transmittance_to_exit(vol, p, wv);
-                    let texel = tally.texel(p + wv * t);
-                    let b = [
-                        (w[0] * ph * tr[0] * inv_mu) as f32,
-                        (w[1] * ph * tr[1] * inv_mu) as f32,
-                        (w[2] * ph * tr[2] * inv_mu) as f32,
-                    ];
-                    // A rank-one update of the group's row: contiguous, vectorisable.
-                    let base0 = (v * nt + texel) * g_n * 3;
-                    let row = &mut tally.radiance[base0..base0 + g_n * 3];
-                    for (d, w3) in row.chunks_exact_mut(3).zip(wj.chunks_exact(3)) {
-                        d[0] += w3[0] * b[0];
-                        d[1] += w3[1] * b[1];
-                        d[2] += w3[2] * b[2];
-                    }
-                }
-                let m = w[0].max(w[1]).max(w[2]);
-                if m <= 0.0 || events >= max_events {
-                    return events;
-                }
-                if m < RR_THRESHOLD {
-                    let r = m / RR_THRESHOLD;
-                    if rng.next() >= r {
-                        return events;
-                    }
-                    for c in 0..3 {
-                        w[c] /= r;
-                    }
-                }
-                d = sample_hg(d, g, rng.next2()).0;
-            }
-        }
-    }
+    follow(vol, x1, d1, &wj, 1, max_order, rng, tally)
 }
