@@ -254,8 +254,13 @@ impl<'a> Precompute<'a> {
         // Accumulators are large (groups x views x texels x 3): reuse them
         // across batches instead of paying page faults for fresh ones.
         let pool: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+        // A batch holds whole rounds of one photon per technique, so every
+        // technique is used equally often in every batch (the balance
+        // heuristic's weights assume it).
+        let rounds = photons / techniques;
         let batch = |b: u64| -> (Vec<f32>, Vec<f64>, u64, f64) {
-            let (lo, hi) = (b * photons / s.batches as u64, (b + 1) * photons / s.batches as u64);
+            let nb = s.batches as u64;
+            let (lo, hi) = (b * rounds / nb * techniques, (b + 1) * rounds / nb * techniques);
             let reused = pool.lock().expect("pool lock").pop();
             let mut radiance = match reused {
                 Some(mut r) => {
@@ -277,8 +282,10 @@ impl<'a> Precompute<'a> {
                 };
                 // Start points are stratified over the tile within each batch
                 // and technique (jittered k x k grid, k = floor(sqrt(photons
-                // per technique))), so every texel receives its share; the
-                // batch stays an unbiased, independent estimate.
+                // per technique))). (Stratifying over the whole batch with
+                // techniques interleaved was tried: it ties each technique to
+                // a sub-lattice of the tile, and measured 10 % more error.)
+                // The batch stays an unbiased, independent estimate.
                 let m = (hi - lo) / techniques;
                 let k = (m as f64).sqrt().floor().max(1.0) as u64;
                 for path in lo..hi {
