@@ -300,3 +300,44 @@ fn checkpointed_units_resume_to_the_same_result() {
     let other = Precompute::new(&vol, Settings { seed: 99, ..s }).unwrap();
     assert_ne!(other.key(), key);
 }
+
+#[test]
+fn progress_reaches_the_total_and_cancellation_stops_the_work() {
+    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
+    let s = Settings { texels: [2, 2], light_group: 2, ..small(2, 2, 64) };
+    let pre = Precompute::new(&vol, s).unwrap();
+    let last = std::sync::Mutex::new((0u64, 0u64));
+    pre.run(
+        &|p| {
+            let mut l = last.lock().unwrap();
+            assert!(p.done <= p.total);
+            *l = (l.0.max(p.done), p.total);
+        },
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let (done, total) = *last.lock().unwrap();
+    assert_eq!(done, total);
+    assert_eq!(total, pre.total_batches());
+    // A cancel flag set before (or while) the work runs ends it with Cancelled.
+    let err = pre.run(&|_| {}, &AtomicBool::new(true)).unwrap_err();
+    assert!(matches!(err, srtf::transport::TransportError::Cancelled), "{err}");
+}
+
+#[test]
+fn bad_settings_are_refused_with_the_field_named() {
+    let vol = slab(2, 0.3, [2.0; 3], [0.8; 3], 0.0);
+    for (s, field) in [
+        (Settings { texels: [0, 4], ..small(2, 2, 100) }, "texels"),
+        (Settings { view_n: 0, ..small(2, 2, 100) }, "view_n"),
+        (Settings { batches: 1, ..small(2, 2, 100) }, "batches"),
+        (Settings { light_group: 5, ..small(2, 2, 100) }, "light_group"),
+    ] {
+        let e = Precompute::new(&vol, s).err().expect("refused").to_string();
+        assert!(e.contains(field), "{e}");
+    }
+    // An invalid volume is refused before any work.
+    let mut bad = vol.clone();
+    bad.albedo[0][1] = 2.0;
+    assert!(Precompute::new(&bad, small(2, 2, 100)).err().unwrap().to_string().contains("albedo"));
+}
