@@ -130,8 +130,27 @@ pub fn run(a: Args) -> Result<()> {
     );
     let bar = super::progress::bar(pre.total_batches(), "shell transport");
     let start = Instant::now();
-    let tables =
-        pre.run_checkpointed(a.checkpoint.as_deref(), &|p| bar.set_position(p.done), &AtomicBool::new(false))?;
+    // Ctrl-C or SIGTERM cancels cooperatively: running units stop at their
+    // next batch; finished units are already checkpointed (with --checkpoint).
+    let cancel = std::sync::Arc::new(AtomicBool::new(false));
+    {
+        let cancel = cancel.clone();
+        if let Err(e) = ctrlc::set_handler(move || cancel.store(true, std::sync::atomic::Ordering::Relaxed)) {
+            tracing::warn!(error = %e, "cannot install the Ctrl-C handler");
+        }
+    }
+    let tables = match pre.run_checkpointed(a.checkpoint.as_deref(), &|p| bar.set_position(p.done), &cancel) {
+        Err(srtf::transport::TransportError::Cancelled) => {
+            bar.abandon();
+            match &a.checkpoint {
+                Some(d) => {
+                    bail!("cancelled; finished units are saved in {}: rerun the same command to resume", d.display())
+                }
+                None => bail!("cancelled (give --checkpoint DIR to keep finished work across runs)"),
+            }
+        }
+        r => r?,
+    };
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let id = tables.save(vol_id.as_deref(), &a.output)?;
