@@ -5,7 +5,7 @@
 //!
 //! Judged per (view, light) pair by a chi-square statistic over the texels
 //! and by the largest |z| against a Sidak multiple-comparison bound; both
-//! estimates carry their own standard errors (precompute: 16 independent
+//! estimates carry their own standard errors (precompute: 32 independent
 //! batches; reference: independent samples per pixel).
 
 use glam::DVec3;
@@ -17,6 +17,7 @@ use srtf::transport::material::Tables;
 use srtf::transport::{Precompute, Settings};
 use srtf::volume::BaseVolume;
 use srtf::volume::presets::{PresetSpec, build};
+use statrs::distribution::{ContinuousCDF, StudentsT};
 use std::sync::OnceLock;
 use std::sync::atomic::AtomicBool;
 
@@ -96,7 +97,14 @@ fn check(name: &str, a: &[f64], sa: &[f64], b: &[f64], sb: &[f64]) {
             mb / (b.len() / 3) as f64
         );
     }
-    let bound = max_z_bound(z.dof, 0.01);
+    // The precompute's standard errors come from 32 batches, so its z
+    // values follow Student's t with 31 degrees of freedom, whose tails are
+    // heavier than the normal's: the Sidak bound at 1 % uses that quantile
+    // (5.17 for 768 entries, against 4.36 for normal z).
+    let per_test = 1.0 - (1.0 - 0.01f64).powf(1.0 / z.dof as f64);
+    let t31 = StudentsT::new(0.0, 1.0, 31.0).unwrap();
+    let bound = t31.inverse_cdf(1.0 - per_test / 2.0);
+    assert!(bound > max_z_bound(z.dof, 0.01));
     eprintln!(
         "{name}: chi2/dof = {:.3} ({} dof, {:+.2} sigma), max |z| = {:.2} (bound {bound:.2}), rel RMS = {:.4}",
         z.chi2 / z.dof as f64,

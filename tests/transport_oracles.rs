@@ -175,10 +175,26 @@ fn spatially_averaged_f_shell_is_reciprocal() {
         // conservative under positive correlation) rather than a chi-square.
         let z = ZStats::compare(&a, &sa, &b, &sb);
         assert!(z.max_abs_z < max_z_bound(z.dof, 0.01), "group {light_group}: {z:?}");
-        // And not vacuous: the two sides differ by far more than the noise
-        // before the 1/mu division.
-        let raw: f64 = (0..a.len()).map(|i| (a[i] - b[i]).abs()).sum::<f64>() / a.len() as f64;
-        assert!(raw > 0.0);
+        // And not vacuous: the values are well resolved, and without the
+        // 1/mu factors (a wrong reciprocity) the same test fails.
+        let (ma, msa) = (a.iter().sum::<f64>(), sa.iter().sum::<f64>());
+        assert!(ma > 20.0 * msa, "{ma} {msa}");
+        let (mut ra, mut rsa, mut rb, mut rsb) = (vec![], vec![], vec![], vec![]);
+        let mut k = 0;
+        for l in 0..h.count() {
+            for v in 0..l {
+                let (mul, muv) = (h.direction(l).z, h.direction(v).z);
+                for _ in 0..3 {
+                    ra.push(a[k] * mul);
+                    rsa.push(sa[k] * mul);
+                    rb.push(b[k] * muv);
+                    rsb.push(sb[k] * muv);
+                    k += 1;
+                }
+            }
+        }
+        let wrong = ZStats::compare(&ra, &rsa, &rb, &rsb);
+        assert!(wrong.max_abs_z > max_z_bound(wrong.dof, 0.01), "{wrong:?}");
     }
 }
 
@@ -340,4 +356,68 @@ fn bad_settings_are_refused_with_the_field_named() {
     let mut bad = vol.clone();
     bad.albedo[0][1] = 2.0;
     assert!(Precompute::new(&bad, small(2, 2, 100)).err().unwrap().to_string().contains("albedo"));
+}
+
+/// Mean and standard error of independent values.
+fn mean_se(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    (m, (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt())
+}
+
+#[test]
+fn chromatic_white_furnace_per_light_with_shared_photons() {
+    // alpha = 1 with a different sigma_t per channel (1, 2, 0.5 /mm over
+    // 2 mm), nine oblique and normal lights sharing photons in one group:
+    // for every light and channel, reflected flux plus f_irra = mu_l. This
+    // exercises the channel MIS and the light-group MIS together.
+    let vol = slab(4, 0.5, [1.0, 2.0, 0.5], [1.0; 3], 0.5);
+    let (hv, hl) = (Hemisphere::new(12), Hemisphere::new(3));
+    let mut per = vec![vec![]; 9 * 3];
+    for seed in 0..6 {
+        let t = run(&vol, Settings { seed, light_group: 9, ..small(12, 3, 600) });
+        for l in 0..9 {
+            for c in 0..3 {
+                let r: f64 = (0..hv.count())
+                    .map(|v| t.f_shell[t.shell_index(l, v, 0, c)] as f64 * hv.direction(v).z * hv.weight(v))
+                    .sum();
+                per[l * 3 + c].push(r + t.f_irra[l * 3 + c] as f64);
+            }
+        }
+    }
+    for l in 0..9 {
+        let mu = hl.direction(l).z;
+        for c in 0..3 {
+            let (m, se) = mean_se(&per[l * 3 + c]);
+            // 4 standard errors plus the 12x12 quadrature error of the
+            // reflected part (about 0.4 % of R <= 0.5 mu).
+            assert!((m - mu).abs() < 4.0 * se + 0.002 * mu + 1e-4, "light {l} channel {c}: {m} +- {se} vs {mu}");
+            assert!(se < 0.03 * mu, "light {l} channel {c}: se {se}");
+        }
+    }
+}
+
+#[test]
+fn core_pass_conserves_energy() {
+    // alpha = 1: of diffuse light entering through the bottom (flux pi per
+    // unit area), what leaves through the top (integral of f_core mu dw) and
+    // what returns down (pi f_back) add up to all of it.
+    let vol = slab(4, 0.5, [1.0, 2.0, 0.5], [1.0; 3], 0.3);
+    let hv = Hemisphere::new(12);
+    let mut per = vec![vec![]; 3];
+    for seed in 0..6 {
+        let t = run(&vol, Settings { seed, light_group: 1, ..small(12, 1, 3000) });
+        for c in 0..3 {
+            let up: f64 = (0..hv.count()).map(|v| t.f_core[v * 3 + c] as f64 * hv.direction(v).z * hv.weight(v)).sum();
+            per[c].push(up / std::f64::consts::PI + t.f_back[c] as f64);
+        }
+    }
+    for c in 0..3 {
+        let (m, se) = mean_se(&per[c]);
+        // 4 se plus the quadrature error of the 12x12 rule on a near-diffuse
+        // exit distribution (0.4 %).
+        assert!((m - 1.0).abs() < 4.0 * se + 0.004, "channel {c}: {m} +- {se}");
+        eprintln!("core energy channel {c}: {m} +- {se}");
+        assert!(se < 0.02, "channel {c}: se {se}");
+    }
 }

@@ -1,13 +1,16 @@
 //! Photon paths with next-event estimation towards every tabulated view.
 //!
-//! One path is traced for all three colour channels. Each free flight picks
-//! a "hero" channel uniformly and samples the distance with that channel's
-//! extinction; the weights of all channels are then corrected by the
-//! one-sample MIS (balance heuristic over channels) factor
-//! `sigma_c T_c / mean_k(sigma_k T_k)` at a collision and
-//! `T_c / mean_k(T_k)` on escape. This is unbiased for every channel and
-//! exact in the piecewise-constant medium (distances are found by the exact
-//! voxel walk of [`super::march`]).
+//! One path is traced for all three colour channels. A path picks one
+//! "hero" channel uniformly and samples every free flight with that
+//! channel's extinction. Each channel's estimate is weighted by the
+//! one-sample balance heuristic over the three channels *at the path level*:
+//! `f_c / mean_k(p_k)`, where `p_k` is the product over the path's flights
+//! of `sigma_k T_k` (collisions) and `T_k` (escapes), so the weight is
+//! bounded by 3 whatever the path's length. (Re-choosing the hero at every
+//! flight, with a per-flight correction, is also unbiased but its weights
+//! are products of ratios: on a chromatic volume it measured about 85x the
+//! variance.) Exact in the piecewise-constant medium: distances come from
+//! the voxel walk of [`super::march`].
 
 use super::march::{Exit, transmittance_to_exit, walk};
 use crate::phase::{hg, sample_hg};
@@ -23,12 +26,14 @@ pub const MAX_EVENTS: u32 = 1_000_000;
 
 /// The result of one free flight.
 pub enum Flight {
-    /// A real collision at `p` in voxel `idx`, weights already corrected.
+    /// A real collision at `p` in voxel `idx`.
     Collide {
         /// Collision point, mm (unwrapped coordinates).
         p: DVec3,
         /// Voxel index.
         idx: usize,
+        /// Each channel's density of this flight, `sigma_c T_c` (1/mm).
+        dens: [f64; 3],
     },
     /// The photon left the slab without colliding.
     Escape {
@@ -36,13 +41,15 @@ pub enum Flight {
         exit: Exit,
         /// Crossing point, mm.
         p: DVec3,
+        /// Each channel's probability of this escape, `T_c`.
+        dens: [f64; 3],
     },
 }
 
-/// Samples a free flight from `p` along `d`, updating the channel weights `w`.
+/// Samples a free flight from `p` along `d` with the extinction of channel
+/// `hero`, returning every channel's density of the outcome.
 #[inline]
-pub fn fly(vol: &BaseVolume, p: DVec3, d: DVec3, w: &mut [f64; 3], rng: &mut Stream) -> Flight {
-    let hero = ((rng.next() * 3.0) as usize).min(2);
+pub fn fly(vol: &BaseVolume, p: DVec3, d: DVec3, hero: usize, rng: &mut Stream) -> Flight {
     let target = -(1.0 - rng.next()).ln();
     let mut tau = [0.0f64; 3];
     let mut hit: Option<(f64, usize, [f64; 3])> = None;
@@ -52,12 +59,10 @@ pub fn fly(vol: &BaseVolume, p: DVec3, d: DVec3, w: &mut [f64; 3], rng: &mut Str
         let sh = s[hero] as f64;
         if sh > 0.0 && tau[hero] + sh * len >= target {
             let dt = (target - tau[hero]) / sh;
-            let mut tc = tau;
             for c in 0..3 {
-                tc[c] += s[c] as f64 * dt;
+                tau[c] += s[c] as f64 * dt;
             }
             hit = Some((t0 + dt, idx, [s[0] as f64, s[1] as f64, s[2] as f64]));
-            tau = tc;
             return false;
         }
         for c in 0..3 {
@@ -68,19 +73,57 @@ pub fn fly(vol: &BaseVolume, p: DVec3, d: DVec3, w: &mut [f64; 3], rng: &mut Str
     let tr = [(-tau[0]).exp(), (-tau[1]).exp(), (-tau[2]).exp()];
     match hit {
         Some((t, idx, sigma)) => {
-            let pdf = (sigma[0] * tr[0] + sigma[1] * tr[1] + sigma[2] * tr[2]) / 3.0;
-            for c in 0..3 {
-                w[c] *= sigma[c] * tr[c] / pdf;
-            }
-            Flight::Collide { p: p + d * t, idx }
+            Flight::Collide { p: p + d * t, idx, dens: [sigma[0] * tr[0], sigma[1] * tr[1], sigma[2] * tr[2]] }
         }
-        None => {
-            let pdf = (tr[0] + tr[1] + tr[2]) / 3.0;
-            for c in 0..3 {
-                w[c] *= tr[c] / pdf;
-            }
-            Flight::Escape { exit, p: p + d * t_end }
+        None => Flight::Escape { exit, p: p + d * t_end, dens: tr },
+    }
+}
+
+/// A path's channel weights under the path-level balance heuristic:
+/// `w_c = alb_c l_c / mean_k(a_k l_k)`, with `l_c` the product of channel
+/// `c`'s flight densities (rescaled freely: only ratios matter), `a_c` a
+/// per-channel prefix density (1 for a plain source; the light-group
+/// mixture's first-collision density otherwise) and `alb_c` the product of
+/// albedos and roulette factors.
+#[derive(Clone, Copy, Debug)]
+pub struct PathWeights {
+    /// Prefix density per channel.
+    pub a: [f64; 3],
+    /// Product of flight densities per channel (relative).
+    pub l: [f64; 3],
+    /// Product of albedos and roulette factors per channel.
+    pub alb: [f64; 3],
+}
+
+impl PathWeights {
+    /// Weights of a path from a plain source.
+    pub fn plain() -> PathWeights {
+        PathWeights { a: [1.0; 3], l: [1.0; 3], alb: [1.0; 3] }
+    }
+
+    /// Multiplies in one flight's densities.
+    #[inline]
+    pub fn push(&mut self, dens: [f64; 3]) {
+        let mut m = 0.0f64;
+        for c in 0..3 {
+            self.l[c] *= dens[c];
+            m = m.max(self.l[c]);
         }
+        if m > 0.0 && !(1e-100..=1e100).contains(&m) {
+            for c in 0..3 {
+                self.l[c] /= m;
+            }
+        }
+    }
+
+    /// The current weight of each channel.
+    #[inline]
+    pub fn weights(&self) -> [f64; 3] {
+        let norm = (self.a[0] * self.l[0] + self.a[1] * self.l[1] + self.a[2] * self.l[2]) / 3.0;
+        if norm <= 0.0 {
+            return [0.0; 3];
+        }
+        [self.alb[0] * self.l[0] / norm, self.alb[1] * self.l[1] / norm, self.alb[2] * self.l[2] / norm]
     }
 }
 
@@ -123,48 +166,55 @@ impl Tally<'_> {
 /// Paths end after `max_order` collisions (0: no limit but [`MAX_EVENTS`]).
 /// Returns the number of collisions.
 pub fn trace(vol: &BaseVolume, p: DVec3, d: DVec3, max_order: u32, rng: &mut Stream, tally: &mut Tally) -> u32 {
-    follow(vol, p, d, &[1.0; 3], 0, max_order, rng, tally)
+    let hero = ((rng.next() * 3.0) as usize).min(2);
+    follow(vol, p, d, hero, &[1.0; 3], PathWeights::plain(), 0, max_order, rng, tally)
 }
 
-/// Follows a path from `p` along `d` after `events` collisions: free flights,
-/// NEE towards every view at every collision and the downward flux through
-/// the bottom plane (once the path has collided), each tally multiplied by
-/// the per-light factors `wj` (`[light][c]`, one light per tally group).
+/// Follows a path from `p` along `d` after `events` collisions: free flights
+/// with channel `hero`, NEE towards every view at every collision and the
+/// downward flux through the bottom plane (once the path has collided).
+/// Each tally is the path's channel weights times the per-light factors
+/// `coef` (`[light][c]`, one light per tally group).
 fn follow(
     vol: &BaseVolume,
     mut p: DVec3,
     mut d: DVec3,
-    wj: &[f32],
+    hero: usize,
+    coef: &[f32],
+    mut pw: PathWeights,
     mut events: u32,
     max_order: u32,
     rng: &mut Stream,
     tally: &mut Tally,
 ) -> u32 {
     let max_events = if max_order == 0 { MAX_EVENTS } else { max_order.min(MAX_EVENTS) };
-    let g_n = wj.len() / 3;
+    let g_n = coef.len() / 3;
     let nt = tally.texels[0] * tally.texels[1];
-    let mut w = [1.0f64; 3];
     loop {
-        match fly(vol, p, d, &mut w, rng) {
-            Flight::Escape { exit, p: q } => {
+        match fly(vol, p, d, hero, rng) {
+            Flight::Escape { exit, p: q, dens } => {
                 if exit == Exit::Bottom && events > 0 {
+                    pw.push(dens);
+                    let w = pw.weights();
                     let t = tally.texel(q);
                     for j in 0..g_n {
                         for c in 0..3 {
-                            tally.down[(j * nt + t) * 3 + c] += wj[j * 3 + c] as f64 * w[c];
+                            tally.down[(j * nt + t) * 3 + c] += coef[j * 3 + c] as f64 * w[c];
                         }
                     }
                 }
                 return events;
             }
-            Flight::Collide { p: q, idx } => {
+            Flight::Collide { p: q, idx, dens } => {
                 events += 1;
                 p = q;
+                pw.push(dens);
                 let alpha = vol.albedo[idx];
                 let g = vol.g[idx] as f64;
                 for c in 0..3 {
-                    w[c] *= alpha[c] as f64;
+                    pw.alb[c] *= alpha[c] as f64;
                 }
+                let w = pw.weights();
                 // Next-event estimation towards each tabulated view.
                 for (v, &(wv, inv_mu)) in tally.views.iter().enumerate() {
                     let ph = hg(d.dot(wv), g);
@@ -178,7 +228,7 @@ fn follow(
                     // A rank-one update of the group's row: contiguous, vectorisable.
                     let base0 = (v * nt + texel) * g_n * 3;
                     let row = &mut tally.radiance[base0..base0 + g_n * 3];
-                    for (dst, w3) in row.chunks_exact_mut(3).zip(wj.chunks_exact(3)) {
+                    for (dst, w3) in row.chunks_exact_mut(3).zip(coef.chunks_exact(3)) {
                         dst[0] += w3[0] * b[0];
                         dst[1] += w3[1] * b[1];
                         dst[2] += w3[2] * b[2];
@@ -194,7 +244,7 @@ fn follow(
                         return events;
                     }
                     for c in 0..3 {
-                        w[c] /= r;
+                        pw.alb[c] /= r;
                     }
                 }
                 d = sample_hg(d, g, rng.next2()).0;
@@ -232,23 +282,23 @@ pub fn trace_group(
 ) -> u32 {
     let g_n = lights.len();
     let nt = tally.texels[0] * tally.texels[1];
-    let mut dummy = [1.0f64; 3];
-    let (x1, idx) = match fly(vol, p0, -lights[k], &mut dummy, rng) {
+    // One hero channel for the whole path (the first flight included).
+    let hero = ((rng.next() * 3.0) as usize).min(2);
+    let (x1, idx) = match fly(vol, p0, -lights[k], hero, rng) {
         Flight::Escape { .. } => return 0,
-        Flight::Collide { p, idx } => (p, idx),
+        Flight::Collide { p, idx, .. } => (p, idx),
     };
     let sigma = vol.sigma_t[idx];
     let alpha = vol.albedo[idx];
     let g = vol.g[idx] as f64;
     // Transmittance towards every light, and each technique's density of x1.
     let mut tl = vec![[0.0f64; 3]; g_n];
-    let mut pdf = vec![0.0f64; g_n];
+    let mut q1 = 0.0;
     for j in 0..g_n {
         tl[j] = transmittance_to_exit(vol, x1, lights[j]).0;
         let st = (0..3).map(|c| sigma[c] as f64 * tl[j][c]).sum::<f64>() / 3.0;
-        pdf[j] = st / (tile_area * lights[j].z);
+        q1 += st / (tile_area * lights[j].z) / g_n as f64;
     }
-    let q1 = pdf.iter().sum::<f64>() / g_n as f64;
     // NEE at x1 towards every view, for every light of the group.
     for (v, &(wv, inv_mu)) in tally.views.iter().enumerate() {
         let (tr, t) = transmittance_to_exit(vol, x1, wv);
@@ -265,21 +315,22 @@ pub fn trace_group(
     if max_order == 1 {
         return 1;
     }
-    // First scattered direction from technique k's phase lobe.
+    // First scattered direction from technique k's phase lobe. Under
+    // technique j and hero c the path so far has density
+    // sigma_c T_jc / (A mu_j) * hg_j; the mixture over (j, c) is
+    // mean_c(a_c l_c) with a_c = mean_j(sigma_c T_jc hg_j / (A mu_j)) and l_c
+    // the later flights' densities, which `PathWeights` carries.
     let d1 = sample_hg(-lights[k], g, rng.next2()).0;
-    let mut q = 0.0;
-    let mut ph1 = vec![0.0f64; g_n];
+    let mut a = [0.0f64; 3];
+    let mut coef = vec![0.0f32; g_n * 3];
     for j in 0..g_n {
-        ph1[j] = hg(-lights[j].dot(d1), g);
-        q += pdf[j] * ph1[j];
-    }
-    q /= g_n as f64;
-    // Per-light path factors, flat `[light][c]` in f32 (the tally's type).
-    let mut wj = vec![0.0f32; g_n * 3];
-    for j in 0..g_n {
+        let ph = hg(-lights[j].dot(d1), g);
         for c in 0..3 {
-            wj[j * 3 + c] = (sigma[c] as f64 * tl[j][c] * alpha[c] as f64 * ph1[j] / q) as f32;
+            let st = sigma[c] as f64 * tl[j][c];
+            a[c] += st * ph / (tile_area * lights[j].z) / g_n as f64;
+            coef[j * 3 + c] = (st * alpha[c] as f64 * ph) as f32;
         }
     }
-    follow(vol, x1, d1, &wj, 1, max_order, rng, tally)
+    let pw = PathWeights { a, l: [1.0; 3], alb: [1.0; 3] };
+    follow(vol, x1, d1, hero, &coef, pw, 1, max_order, rng, tally)
 }
