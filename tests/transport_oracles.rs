@@ -309,7 +309,18 @@ fn checkpointed_units_resume_to_the_same_result() {
     let n = bytes.len();
     bytes[n - 40] ^= 1;
     std::fs::write(&p0, &bytes).unwrap();
-    assert!(srtf::transport::checkpoint::load(dir.path(), &key, 0).is_err());
+    let expect = srtf::transport::checkpoint::Expect { lights: vec![0, 1], radiance_len: 4 * 6 * 3, down_len: 6 * 3 };
+    assert!(srtf::transport::checkpoint::load(dir.path(), &key, 0, &expect).is_err());
+    // A checkpoint of the core pass where a light group belongs, or with
+    // other lengths, is refused too (and so recomputed, never assembled).
+    let core = srtf::transport::checkpoint::path(dir.path(), &key, 2);
+    std::fs::copy(&core, &p0).unwrap();
+    assert!(srtf::transport::checkpoint::load(dir.path(), &key, 0, &expect).is_err());
+    let short = srtf::transport::checkpoint::Expect { radiance_len: 3, ..expect.clone() };
+    let p1 = srtf::transport::checkpoint::path(dir.path(), &key, 1);
+    let e1 = srtf::transport::checkpoint::Expect { lights: vec![2, 3], ..short };
+    assert!(srtf::transport::checkpoint::load(dir.path(), &key, 1, &e1).is_err());
+    assert!(p1.exists());
     let again = pre.run_checkpointed(Some(dir.path()), &|_| {}, &AtomicBool::new(false)).unwrap();
     assert_eq!(again, whole);
     // Other settings give another key: nothing is shared.

@@ -124,6 +124,13 @@ pub fn run(a: Args) -> Result<()> {
         ..Settings::default()
     };
     let pre = Precompute::new(&vol, settings.clone())?;
+    if a.png.is_some() && a.texels * a.lights > srtf::image_io::MAX_SIDE {
+        bail!(
+            "--png: the montage would be {0} x {0} pixels, over the limit of {1}; lower --texels or --lights",
+            a.texels * a.lights,
+            srtf::image_io::MAX_SIDE
+        );
+    }
     tracing::info!(
         dims = ?vol.dims, voxel_mm = vol.voxel_size, texels = a.texels, views = a.views * a.views,
         lights = a.lights * a.lights, photons = a.photons, "precomputing shell transport"

@@ -70,9 +70,22 @@ pub fn save(dir: &Path, key: &str, u: usize, unit: &Unit) -> Result<(), AssetErr
     Ok(())
 }
 
+/// What a unit's checkpoint must hold.
+#[derive(Clone, Debug)]
+pub struct Expect {
+    /// The light samples of a light group (empty for the core pass).
+    pub lights: Vec<usize>,
+    /// Length of `f_shell` (and its error) per light, or of `f_core`.
+    pub radiance_len: usize,
+    /// Length of `f_irra` (and its error) per light, or of `f_back`.
+    pub down_len: usize,
+}
+
 /// Loads unit `u`'s result if a valid checkpoint for `key` exists. A missing
-/// file gives `Ok(None)`; a corrupt or foreign one an error.
-pub fn load(dir: &Path, key: &str, u: usize) -> Result<Option<Unit>, AssetError> {
+/// file gives `Ok(None)`; a corrupt or foreign one, or one whose lights or
+/// array lengths are not what `expect` says, an error (the caller then
+/// recomputes the unit).
+pub fn load(dir: &Path, key: &str, u: usize, expect: &Expect) -> Result<Option<Unit>, AssetError> {
     let p = path(dir, key, u);
     let bytes = match std::fs::read(&p) {
         Ok(b) => b,
@@ -83,6 +96,20 @@ pub fn load(dir: &Path, key: &str, u: usize) -> Result<Option<Unit>, AssetError>
     let h = d.header;
     if h.key != key || h.unit != u {
         return Err(AssetError::Header(format!("{} belongs to another precompute or unit", p.display())));
+    }
+    if h.lights != expect.lights {
+        return Err(AssetError::Header(format!(
+            "{} holds lights {:?}, expected {:?}",
+            p.display(),
+            h.lights,
+            expect.lights
+        )));
+    }
+    let per = if expect.lights.is_empty() { 1 } else { expect.lights.len() };
+    let want: Vec<usize> =
+        (0..per).flat_map(|_| [expect.radiance_len, expect.radiance_len, expect.down_len, expect.down_len]).collect();
+    if h.arrays != want {
+        return Err(AssetError::Header(format!("{}: array lengths {:?}, expected {:?}", p.display(), h.arrays, want)));
     }
     let mut r = Reader::new(&d.payload);
     let mut lens = h.arrays.iter();

@@ -50,6 +50,13 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+/// Changes whenever the estimator's results or a unit's layout change.
+pub const ESTIMATOR_VERSION: &str = "nee-groupmis-pathmis-1";
+
+/// Largest accumulator (light group x views x texels x 3 values) a unit may
+/// hold: 2^30 f32 values, 4 GiB.
+pub const MAX_ACCUMULATOR: usize = 1 << 30;
+
 /// Resolutions and sample budgets of a precompute.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -129,6 +136,15 @@ impl Settings {
         }
         if self.light_group == 0 || self.light_group > self.light_n * self.light_n {
             return bad("light_group must be within 1..=light_n^2");
+        }
+        let acc = self.light_group * self.view_n * self.view_n * self.texels[0] * self.texels[1] * 3;
+        if acc > MAX_ACCUMULATOR {
+            return bad(
+                "light_group x views x texels x 3 must be at most 2^30 (4 GiB of accumulators): lower one of them",
+            );
+        }
+        if self.photons.checked_mul(self.light_group as u64).is_none_or(|n| n > 1 << 48) {
+            return bad("photons x light_group must be at most 2^48");
         }
         if !(1..=64).contains(&self.direct_samples) {
             return bad("direct_samples must be within 1..=64");
@@ -507,6 +523,9 @@ impl<'a> Precompute<'a> {
     /// settings. Checkpoints are only reused under the same key.
     pub fn key(&self) -> String {
         let mut h = blake3::Hasher::new();
+        // The estimator's version: a checkpoint from another estimator or
+        // layout is never reused.
+        h.update(ESTIMATOR_VERSION.as_bytes());
         h.update(&crate::volume::format::encode(self.vol, None));
         h.update(serde_json::to_string(&self.settings).expect("settings serialise").as_bytes());
         h.finalize().to_hex().to_string()
@@ -532,7 +551,13 @@ impl<'a> Precompute<'a> {
             .into_par_iter()
             .map(|u| {
                 if let (Some(dir), Some(key)) = (checkpoints, &key) {
-                    match checkpoint::load(dir, key, u) {
+                    let nvt = self.views.count() * self.texel_count() * 3;
+                    let expect = checkpoint::Expect {
+                        lights: if u < self.group_count() { self.group(u).collect() } else { vec![] },
+                        radiance_len: nvt,
+                        down_len: self.texel_count() * 3,
+                    };
+                    match checkpoint::load(dir, key, u, &expect) {
                         Ok(Some(unit)) => {
                             for _ in 0..self.settings.batches {
                                 tick();
