@@ -28,42 +28,34 @@ fn volume() -> &'static BaseVolume {
     V.get_or_init(|| build(&PresetSpec::Jade { seed: 5, dims: Some([N, N, 8]), voxel_size_mm: Some(0.05) }).unwrap())
 }
 
+/// The precompute of the test volume with `n x n` views and lights, all
+/// lights in one group.
+fn precompute(n: usize, photons: u64, batches: u32, direct_samples: usize, seed: u64) -> Tables {
+    let s = Settings {
+        texels: [N, N],
+        view_n: n,
+        light_n: n,
+        photons,
+        light_group: n * n,
+        batches,
+        direct_samples,
+        seed,
+        max_order: 0,
+    };
+    Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+}
+
 /// Tables at the shipped 8x8 direction resolution, few photons: for tile
 /// means, where the noise averages out over the texels.
 fn tables_8x8() -> &'static Tables {
     static T: OnceLock<Tables> = OnceLock::new();
-    T.get_or_init(|| {
-        let s = Settings {
-            texels: [N, N],
-            view_n: 8,
-            light_n: 8,
-            photons: 1000,
-            light_group: 64,
-            batches: 8,
-            direct_samples: 2,
-            seed: 12,
-            max_order: 0,
-        };
-        Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
-    })
+    T.get_or_init(|| precompute(8, 1000, 8, 2, 12))
 }
 
+/// Tables at 4x4 directions with enough photons for texel-by-texel tests.
 fn tables() -> &'static Tables {
     static T: OnceLock<Tables> = OnceLock::new();
-    T.get_or_init(|| {
-        let s = Settings {
-            texels: [N, N],
-            view_n: 4,
-            light_n: 4,
-            photons: 12_000,
-            light_group: 16,
-            batches: 32,
-            direct_samples: 4,
-            seed: 11,
-            max_order: 0,
-        };
-        Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
-    })
+    T.get_or_init(|| precompute(4, 12_000, 32, 4, 11))
 }
 
 /// Reference image in texel order, with standard errors, one channel per entry.
