@@ -17,8 +17,11 @@ const G_ISOTROPIC: f64 = 1e-4;
 
 /// Henyey-Greenstein phase function value for the cosine between the
 /// propagation directions before and after scattering, 1/sr.
+/// Below `|g| = 1e-4` the value is the isotropic one, `1 / (4 pi)`, the
+/// density [`sample_hg`] then samples, so that value and pdf stay equal.
 #[inline]
 pub fn hg(cos_t: f64, g: f64) -> f64 {
+    let g = if g.abs() < G_ISOTROPIC { 0.0 } else { g };
     let denom = 1.0 + g * g - 2.0 * g * cos_t;
     (1.0 - g * g) / (4.0 * PI * denom * denom.sqrt())
 }

@@ -136,7 +136,13 @@ impl Tables {
         t.f_back = r.f32s(lb, "f_back")?;
         t.f_back_se = r.f32s(lb, "f_back_se")?;
         r.finish()?;
-        if [&t.f_shell, &t.f_core, &t.f_irra, &t.f_back].iter().any(|a| a.iter().any(|x| !x.is_finite())) {
+        if !(t.tile_mm[0].is_finite() && t.tile_mm[1].is_finite() && t.tile_mm[0] > 0.0 && t.tile_mm[1] > 0.0) {
+            return Err(AssetError::Header(format!("tile_mm {:?} must be finite and positive", t.tile_mm)));
+        }
+        if [&t.f_shell, &t.f_shell_se, &t.f_core, &t.f_core_se, &t.f_irra, &t.f_irra_se, &t.f_back, &t.f_back_se]
+            .iter()
+            .any(|a| a.iter().any(|x| !x.is_finite()))
+        {
             return Err(AssetError::Payload("a tabulated value is not finite".into()));
         }
         Ok((t, d.header.clone(), d.id))
