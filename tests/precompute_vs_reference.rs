@@ -80,14 +80,19 @@ fn reference(below: Below, light: Option<DVec3>, view: DVec3, spp: u32, seed: u6
 
 fn check(name: &str, a: &[f64], sa: &[f64], b: &[f64], sb: &[f64]) {
     let z = ZStats::compare(a, sa, b, sb);
+    // Tile means per channel: a bias the per-texel noise would hide shows
+    // here (the texels of one estimate are nearly independent).
     for c in 0..3 {
-        let ma: f64 = a.iter().skip(c).step_by(3).sum();
-        let mb: f64 = b.iter().skip(c).step_by(3).sum();
+        let n = (a.len() / 3) as f64;
+        let ma: f64 = a.iter().skip(c).step_by(3).sum::<f64>() / n;
+        let mb: f64 = b.iter().skip(c).step_by(3).sum::<f64>() / n;
+        let sea: f64 = sa.iter().skip(c).step_by(3).map(|x| x * x).sum::<f64>().sqrt() / n;
+        let seb: f64 = sb.iter().skip(c).step_by(3).map(|x| x * x).sum::<f64>().sqrt() / n;
+        let zm = (ma - mb) / (sea * sea + seb * seb).sqrt();
         eprintln!(
-            "  channel {c}: mean precompute {:.5} reference {:.5}",
-            ma / (a.len() / 3) as f64,
-            mb / (b.len() / 3) as f64
+            "  channel {c}: tile mean precompute {ma:.5} +- {sea:.5}, reference {mb:.5} +- {seb:.5} (z {zm:+.2})"
         );
+        assert!(zm.abs() < 4.0, "{name}: channel {c} tile means differ by {zm:.2} standard errors");
     }
     // The precompute's standard errors come from 32 batches, so its z
     // values follow Student's t with 31 degrees of freedom, whose tails are
@@ -185,9 +190,51 @@ fn interpolation_between_sampled_directions() {
                 sa2.sqrt(),
                 100.0 * rel
             );
-            // Measured at 8x8: -2.7 % to +2.3 % over these three pairs; 4 %
+            // Measured at 8x8: -3.2 % to +2.1 % over these three pairs; 4 %
             // is that plus the noise of both sides (together about 0.5 %).
             assert!(rel.abs() < 0.04, "channel {c}: {rel}");
         }
     }
+}
+
+#[test]
+fn chromatic_skin_matches_the_reference() {
+    // The jade preset's extinction is grey; the skin preset's is not (and its
+    // g = 0.8), so this pair covers chromatic multiple scattering through the
+    // path-level channel MIS against the independent tracer.
+    let vol = build(&PresetSpec::Skin { seed: 2, dims: Some([N, N, 8]), voxel_size_mm: Some(0.05) }).unwrap();
+    let s = Settings {
+        texels: [N, N],
+        view_n: 4,
+        light_n: 4,
+        photons: 32_000,
+        light_group: 16,
+        batches: 32,
+        direct_samples: 4,
+        seed: 21,
+        max_order: 0,
+    };
+    let t = Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let h = Hemisphere::new(4);
+    let (v, l) = (5, 10);
+    let out = render_slab(
+        &vol,
+        &Below::Absorber,
+        &[DirectionalLight { direction: h.direction(l), irradiance: [1.0; 3] }],
+        h.direction(v),
+        N,
+        N,
+        &RenderSpec { spp: 600, seed: 400, max_depth: None },
+        &|_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let flat = |img: &srtf::image_io::Image| -> Vec<f64> {
+        img.to_texels().iter().flat_map(|p| p.map(|x| x as f64)).collect()
+    };
+    let (b, sb) = (flat(&out.mean), flat(&out.stderr));
+    let nt = N * N;
+    let a: Vec<f64> = (0..nt * 3).map(|i| t.f_shell[t.shell_index(l, v, i / 3, i % 3)] as f64).collect();
+    let sa: Vec<f64> = (0..nt * 3).map(|i| t.f_shell_se[t.shell_index(l, v, i / 3, i % 3)] as f64).collect();
+    check("skin f_shell v5 l10", &a, &sa, &b, &sb);
 }
