@@ -238,3 +238,42 @@ fn chromatic_skin_matches_the_reference() {
     let sa: Vec<f64> = (0..nt * 3).map(|i| t.f_shell_se[t.shell_index(l, v, i / 3, i % 3)] as f64).collect();
     check("skin f_shell v5 l10", &a, &sa, &b, &sb);
 }
+
+#[test]
+fn scattering_orders_are_counted_alike() {
+    // With at most one scattering event, f_core holds orders 0 and 1 in both
+    // renderers (the source seen through the shell, and light from below
+    // scattered once towards the view).
+    let s = Settings {
+        texels: [N, N],
+        view_n: 4,
+        light_n: 2,
+        photons: 12_000,
+        light_group: 4,
+        batches: 32,
+        direct_samples: 4,
+        seed: 31,
+        max_order: 1,
+    };
+    let t = Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let v = 5;
+    let out = render_slab(
+        volume(),
+        &Below::DiffuseSource { radiance: [1.0; 3] },
+        &[],
+        Hemisphere::new(4).direction(v),
+        N,
+        N,
+        &RenderSpec { spp: 300, seed: 500, max_depth: Some(1) },
+        &|_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let flat = |img: &srtf::image_io::Image| -> Vec<f64> {
+        img.to_texels().iter().flat_map(|p| p.map(|x| x as f64)).collect()
+    };
+    let nt = N * N * 3;
+    let a: Vec<f64> = t.f_core[v * nt..(v + 1) * nt].iter().map(|&x| x as f64).collect();
+    let sa: Vec<f64> = t.f_core_se[v * nt..(v + 1) * nt].iter().map(|&x| x as f64).collect();
+    check("f_core, at most one scattering", &a, &sa, &flat(&out.mean), &flat(&out.stderr));
+}

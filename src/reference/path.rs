@@ -100,7 +100,20 @@ impl Estimator<'_> {
                     l += weight * m.albedo * p * tr * light.e[c];
                 }
             }
-            if truncated || self.max_depth.is_some_and(|n| depth >= n) {
+            if truncated {
+                break;
+            }
+            if self.max_depth.is_some_and(|n| depth >= n) {
+                // The last allowed scattering: light from a diffuse source
+                // below reaching this point without scattering again is of
+                // the orders counted (at most `max_depth` events).
+                if let Region::Opaque { radiance } = slab.below {
+                    weight *= m.albedo;
+                    d = sample_hg(d, m.g, rng.next2()).0;
+                    if let Flight::EnteredBelow = free_flight(slab, &mut pt, d, c, rng, &mut budget) {
+                        l += weight * radiance[c];
+                    }
+                }
                 break;
             }
             weight *= m.albedo;

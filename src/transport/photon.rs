@@ -163,11 +163,45 @@ impl Tally<'_> {
 /// Traces one photon from `p` along `d` with unit weights, tallying NEE
 /// radiance towards every view at every collision and the downward flux
 /// through the bottom plane of photons that have collided at least once.
-/// Paths end after `max_order` collisions (0: no limit but [`MAX_EVENTS`]).
+/// Paths count at most `max_order` scattering events (0: no limit but
+/// [`MAX_EVENTS`]); the unscattered part is order 0.
 /// Returns the number of collisions.
 pub fn trace(vol: &BaseVolume, p: DVec3, d: DVec3, max_order: u32, rng: &mut Stream, tally: &mut Tally) -> u32 {
     let hero = ((rng.next() * 3.0) as usize).min(2);
     follow(vol, p, d, hero, &[1.0; 3], PathWeights::plain(), 0, max_order, rng, tally)
+}
+
+/// Adds a bottom-plane crossing at `q` to the downward-flux tally.
+#[inline]
+fn tally_down(tally: &mut Tally, coef: &[f32], w: [f64; 3], q: DVec3) {
+    let nt = tally.texels[0] * tally.texels[1];
+    let t = tally.texel(q);
+    for j in 0..coef.len() / 3 {
+        for c in 0..3 {
+            tally.down[(j * nt + t) * 3 + c] += coef[j * 3 + c] as f64 * w[c];
+        }
+    }
+}
+
+/// After the last allowed scattering at `p` (phase asymmetry `g`, incoming
+/// direction `d`): light it sends down through the bottom plane without
+/// scattering again is still of the orders counted.
+fn last_flight_down(
+    vol: &BaseVolume,
+    p: DVec3,
+    d: DVec3,
+    g: f64,
+    hero: usize,
+    coef: &[f32],
+    mut pw: PathWeights,
+    rng: &mut Stream,
+    tally: &mut Tally,
+) {
+    let d = sample_hg(d, g, rng.next2()).0;
+    if let Flight::Escape { exit: Exit::Bottom, p: q, dens } = fly(vol, p, d, hero, rng) {
+        pw.push(dens);
+        tally_down(tally, coef, pw.weights(), q);
+    }
 }
 
 /// Follows a path from `p` along `d` after `events` collisions: free flights
@@ -195,13 +229,7 @@ fn follow(
             Flight::Escape { exit, p: q, dens } => {
                 if exit == Exit::Bottom && events > 0 {
                     pw.push(dens);
-                    let w = pw.weights();
-                    let t = tally.texel(q);
-                    for j in 0..g_n {
-                        for c in 0..3 {
-                            tally.down[(j * nt + t) * 3 + c] += coef[j * 3 + c] as f64 * w[c];
-                        }
-                    }
+                    tally_down(tally, coef, pw.weights(), q);
                 }
                 return events;
             }
@@ -235,7 +263,11 @@ fn follow(
                     }
                 }
                 let m = w[0].max(w[1]).max(w[2]);
-                if m <= 0.0 || events >= max_events {
+                if m <= 0.0 {
+                    return events;
+                }
+                if events >= max_events {
+                    last_flight_down(vol, p, d, g, hero, coef, pw, rng, tally);
                     return events;
                 }
                 if m < RR_THRESHOLD {
@@ -312,9 +344,6 @@ pub fn trace_group(
             }
         }
     }
-    if max_order == 1 {
-        return 1;
-    }
     // First scattered direction from technique k's phase lobe. Under
     // technique j and hero c the path so far has density
     // sigma_c T_jc / (A mu_j) * hg_j; the mixture over (j, c) is
@@ -332,5 +361,14 @@ pub fn trace_group(
         }
     }
     let pw = PathWeights { a, l: [1.0; 3], alb: [1.0; 3] };
+    if max_order == 1 {
+        // x1 was the last allowed scattering: only its direct way down counts.
+        if let Flight::Escape { exit: Exit::Bottom, p: q, dens } = fly(vol, x1, d1, hero, rng) {
+            let mut pw = pw;
+            pw.push(dens);
+            tally_down(tally, &coef, pw.weights(), q);
+        }
+        return 1;
+    }
     follow(vol, x1, d1, hero, &coef, pw, 1, max_order, rng, tally)
 }
