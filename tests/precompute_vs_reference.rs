@@ -60,20 +60,21 @@ fn tables() -> &'static Tables {
 
 /// Reference image in texel order, with standard errors, one channel per entry.
 fn reference(below: Below, light: Option<DVec3>, view: DVec3, spp: u32, seed: u64) -> (Vec<f64>, Vec<f64>) {
+    reference_of(volume(), below, light, view, &RenderSpec { spp, seed, max_depth: None })
+}
+
+/// The reference render of `vol` in texel order: means and standard errors,
+/// one channel per entry.
+fn reference_of(
+    vol: &BaseVolume,
+    below: Below,
+    light: Option<DVec3>,
+    view: DVec3,
+    spec: &RenderSpec,
+) -> (Vec<f64>, Vec<f64>) {
     let lights: Vec<DirectionalLight> =
         light.into_iter().map(|d| DirectionalLight { direction: d, irradiance: [1.0; 3] }).collect();
-    let out = render_slab(
-        volume(),
-        &below,
-        &lights,
-        view,
-        N,
-        N,
-        &RenderSpec { spp, seed, max_depth: None },
-        &|_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
+    let out = render_slab(vol, &below, &lights, view, N, N, spec, &|_| {}, &AtomicBool::new(false)).unwrap();
     let flat = |img: &srtf::image_io::Image| img.to_texels().iter().flat_map(|p| p.map(|x| x as f64)).collect();
     (flat(&out.mean), flat(&out.stderr))
 }
@@ -217,22 +218,13 @@ fn chromatic_skin_matches_the_reference() {
     let t = Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
     let h = Hemisphere::new(4);
     let (v, l) = (5, 10);
-    let out = render_slab(
+    let (b, sb) = reference_of(
         &vol,
-        &Below::Absorber,
-        &[DirectionalLight { direction: h.direction(l), irradiance: [1.0; 3] }],
+        Below::Absorber,
+        Some(h.direction(l)),
         h.direction(v),
-        N,
-        N,
         &RenderSpec { spp: 600, seed: 400, max_depth: None },
-        &|_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    let flat = |img: &srtf::image_io::Image| -> Vec<f64> {
-        img.to_texels().iter().flat_map(|p| p.map(|x| x as f64)).collect()
-    };
-    let (b, sb) = (flat(&out.mean), flat(&out.stderr));
+    );
     let nt = N * N;
     let a: Vec<f64> = (0..nt * 3).map(|i| t.f_shell[t.shell_index(l, v, i / 3, i % 3)] as f64).collect();
     let sa: Vec<f64> = (0..nt * 3).map(|i| t.f_shell_se[t.shell_index(l, v, i / 3, i % 3)] as f64).collect();
@@ -257,23 +249,15 @@ fn scattering_orders_are_counted_alike() {
     };
     let t = Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
     let v = 5;
-    let out = render_slab(
+    let (b, sb) = reference_of(
         volume(),
-        &Below::DiffuseSource { radiance: [1.0; 3] },
-        &[],
+        Below::DiffuseSource { radiance: [1.0; 3] },
+        None,
         Hemisphere::new(4).direction(v),
-        N,
-        N,
         &RenderSpec { spp: 300, seed: 500, max_depth: Some(1) },
-        &|_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    let flat = |img: &srtf::image_io::Image| -> Vec<f64> {
-        img.to_texels().iter().flat_map(|p| p.map(|x| x as f64)).collect()
-    };
+    );
     let nt = N * N * 3;
     let a: Vec<f64> = t.f_core[v * nt..(v + 1) * nt].iter().map(|&x| x as f64).collect();
     let sa: Vec<f64> = t.f_core_se[v * nt..(v + 1) * nt].iter().map(|&x| x as f64).collect();
-    check("f_core, at most one scattering", &a, &sa, &flat(&out.mean), &flat(&out.stderr));
+    check("f_core, at most one scattering", &a, &sa, &b, &sb);
 }
