@@ -28,10 +28,10 @@ fn volume() -> &'static BaseVolume {
     V.get_or_init(|| build(&PresetSpec::Jade { seed: 5, dims: Some([N, N, 8]), voxel_size_mm: Some(0.05) }).unwrap())
 }
 
-/// The precompute of the test volume with `n x n` views and lights, all
-/// lights in one group.
-fn precompute(n: usize, photons: u64, batches: u32, direct_samples: usize, seed: u64) -> Tables {
-    let s = Settings {
+/// Settings for the test volumes: `N x N` texels, `n x n` views and
+/// lights, all lights in one group, every scattering order.
+fn settings(n: usize, photons: u64, batches: u32, direct_samples: usize, seed: u64) -> Settings {
+    Settings {
         texels: [N, N],
         view_n: n,
         light_n: n,
@@ -41,8 +41,17 @@ fn precompute(n: usize, photons: u64, batches: u32, direct_samples: usize, seed:
         direct_samples,
         seed,
         max_order: 0,
-    };
-    Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+    }
+}
+
+/// Runs the precompute of `vol`.
+fn precompute_on(vol: &BaseVolume, s: Settings) -> Tables {
+    Precompute::new(vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+}
+
+/// The precompute of the test volume with `n x n` views and lights.
+fn precompute(n: usize, photons: u64, batches: u32, direct_samples: usize, seed: u64) -> Tables {
+    precompute_on(volume(), settings(n, photons, batches, direct_samples, seed))
 }
 
 /// Tables at the shipped 8x8 direction resolution, few photons: for tile
@@ -204,18 +213,7 @@ fn chromatic_skin_matches_the_reference() {
     // g = 0.8), so this pair covers chromatic multiple scattering through the
     // path-level channel MIS against the independent tracer.
     let vol = build(&PresetSpec::Skin { seed: 2, dims: Some([N, N, 8]), voxel_size_mm: Some(0.05) }).unwrap();
-    let s = Settings {
-        texels: [N, N],
-        view_n: 4,
-        light_n: 4,
-        photons: 32_000,
-        light_group: 16,
-        batches: 32,
-        direct_samples: 4,
-        seed: 21,
-        max_order: 0,
-    };
-    let t = Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let t = precompute_on(&vol, settings(4, 32_000, 32, 4, 21));
     let h = Hemisphere::new(4);
     let (v, l) = (5, 10);
     let (b, sb) = reference_of(
@@ -236,18 +234,10 @@ fn scattering_orders_are_counted_alike() {
     // With at most one scattering event, f_core holds orders 0 and 1 in both
     // renderers (the source seen through the shell, and light from below
     // scattered once towards the view).
-    let s = Settings {
-        texels: [N, N],
-        view_n: 4,
-        light_n: 2,
-        photons: 12_000,
-        light_group: 4,
-        batches: 32,
-        direct_samples: 4,
-        seed: 31,
-        max_order: 1,
-    };
-    let t = Precompute::new(volume(), s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let t = precompute_on(
+        volume(),
+        Settings { light_n: 2, light_group: 4, max_order: 1, ..settings(4, 12_000, 32, 4, 31) },
+    );
     let v = 5;
     let (b, sb) = reference_of(
         volume(),

@@ -22,6 +22,11 @@
 //!   `f_core`'s scattered part, photons returning down through the bottom give
 //!   `f_back`, and the unscattered part of `f_core` (the source seen through
 //!   the shell) is again deterministic.
+//! - The lights of a group (`light_group`, default all 64) share their
+//!   photons: multiple importance sampling over the group's light directions
+//!   at the first collision makes every photon an unbiased sample for every
+//!   light of the group ([`photon::trace_group`]). The three colour channels
+//!   share one path by a path-level balance heuristic ([`photon`] module docs).
 //!
 //! The estimator is unbiased: no angular or spatial binning beyond the texel
 //! box filter that is part of the definition. Its error goes to zero as the
@@ -29,8 +34,8 @@
 //! independent batches of photons.
 //!
 //! # Work units and determinism
-//! The unit of work is one light direction (and one more unit for the core
-//! pass). A unit's photons draw from streams keyed by `(seed, unit, photon)`
+//! The unit of work is one group of light directions (one light with
+//! `light_group = 1`), and one more unit for the core pass. A unit's photons draw from streams keyed by `(seed, unit, photon)`
 //! and are summed batch by batch in a fixed order, so a unit's result is the
 //! same whatever the thread count, and units can be run, checkpointed and
 //! resumed independently (see [`Precompute::run_unit`]).
@@ -342,11 +347,6 @@ impl<'a> Precompute<'a> {
         let (rm, rs) = rad_stats.finish();
         let (dm, ds) = down_stats.finish();
         Ok((rm, rs, dm, ds, events))
-    }
-
-    /// The light direction of light sample `l` (local frame, upper hemisphere).
-    pub fn light_direction(&self, l: usize) -> DVec3 {
-        self.lights.direction(l)
     }
 
     /// Computes `f_shell` and `f_irra` of the light directions of group `u`.

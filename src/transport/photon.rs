@@ -294,10 +294,13 @@ fn follow(
 /// `d1` have, under technique `j`, the density
 /// `p_j(x1) = mean_c(sigma_c T_jc(x1)) / (A_tile mu_j)` times
 /// `hg(-w_j . d1)`; with every technique used equally often (balance
-/// heuristic), light `j`'s estimate weighs the path by
-/// `sigma_c T_jc(x1) alpha_c hg(-w_j . d1) / mean_i(p_i(x1) hg(-w_i . d1))`.
-/// The NEE at `x1` uses the marginal over `x1` alone. Everything after `x1`
-/// is shared by all lights up to that per-light factor. The transmittances
+/// heuristic over techniques and hero channels), light `j`'s channel `c`
+/// weighs the path by `sigma_c T_jc(x1) alpha_c hg(-w_j . d1)` (the
+/// per-light factor) times the later flights' channel-`c` density, over the
+/// mixture of all of them ([`PathWeights`] with prefix
+/// `a_c = mean_i(sigma_c T_ic(x1) hg(-w_i . d1) / (A_tile mu_i))`). The NEE
+/// at `x1` uses the marginal over `x1` alone. Everything after `x1` is
+/// shared by all lights up to the per-light factor. The transmittances
 /// `T_jc(x1)` towards every light are exact voxel walks.
 ///
 /// Returns the number of collisions (0 if the photon crossed the shell
