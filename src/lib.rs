@@ -9,6 +9,7 @@
 //! The modules follow the data flow:
 //! - [`volume`]: the base volume, its file formats, validation and presets.
 //! - [`phase`], [`sampling`], [`hemisphere`]: shared physics and quadrature.
+//! - [`sh`]: real spherical harmonics: evaluation, rotation, projection, windows.
 //! - [`transport`]: the shell transport precompute (the "material" asset).
 //! - [`asset`]: the versioned, checksummed container every asset file uses.
 //! - [`scene`]: the JSON scene document (schema in `api/scene.schema.json`).
@@ -22,6 +23,7 @@
 pub mod asset;
 pub mod hemisphere;
 pub mod image_io;
+pub mod mesh;
 pub mod phase;
 pub mod reference;
 pub mod sampling;
