@@ -31,6 +31,7 @@
 //! channels in turn, so a result depends on the seed alone, never on the
 //! number of threads.
 
+pub mod mesh;
 mod path;
 mod slab;
 mod tracking;
