@@ -29,6 +29,7 @@ pub mod phase;
 pub mod reference;
 pub mod sampling;
 pub mod scene;
+pub mod sh;
 pub mod stats;
 pub mod transport;
 pub mod volume;
