@@ -21,6 +21,7 @@
 //! the choice is written in the module that makes it.
 
 pub mod asset;
+pub mod core;
 pub mod geom;
 pub mod hemisphere;
 pub mod image_io;

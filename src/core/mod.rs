@@ -1,0 +1,12 @@
+//! Core radiance: light that crosses the shell's bottom plane, diffuses
+//! through the homogeneous core and comes back up (paper Sec. 3.3).
+//!
+//! - [`dipole`]: the dipole diffusion profile `R_d(r)` (Jensen et al. 2001)
+//!   with its exact total and tail integrals.
+//! - [`slab`]: core radiance for the layered slab (the periodic base volume
+//!   tiled over an infinite plane), exact for the dipole model, with the
+//!   shell-core interreflection series; it is what the slab reference is
+//!   compared with.
+
+pub mod dipole;
+pub mod slab;
