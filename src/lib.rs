@@ -26,6 +26,7 @@ pub mod geom;
 pub mod hemisphere;
 pub mod image_io;
 pub mod mesh;
+pub mod object;
 pub mod phase;
 pub mod reference;
 pub mod sampling;

@@ -20,12 +20,16 @@ enum Command {
     Bench(BenchCommand),
     /// Brute-force volumetric path tracer: the ground truth for a scene document.
     Reference(cli::reference::Args),
+    /// Object precompute: a mesh and a material in, an object asset out.
+    Object(Box<cli::object::Args>),
 }
 
 #[derive(Subcommand, Debug)]
 enum BenchCommand {
     /// The shell transport precompute: wall time and error at several budgets.
     Precompute(cli::bench::Args),
+    /// The object precompute: wall time against error of the core radiance.
+    Object(cli::bench_object::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -36,6 +40,8 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Precompute(a) => cli::precompute::run(*a),
         Command::Reference(a) => cli::reference::run(a),
+        Command::Object(a) => cli::object::run(*a),
         Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
+        Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),
     }
 }

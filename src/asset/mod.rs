@@ -168,6 +168,13 @@ pub fn put_f32s(out: &mut Vec<u8>, values: impl IntoIterator<Item = f32>) {
     }
 }
 
+/// Appends little-endian `u32` values.
+pub fn put_u32s(out: &mut Vec<u8>, values: impl IntoIterator<Item = u32>) {
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
 /// A cursor over a payload of little-endian values.
 pub struct Reader<'a> {
     bytes: &'a [u8],
@@ -195,6 +202,11 @@ impl<'a> Reader<'a> {
             .collect();
         self.at += len;
         Ok(out)
+    }
+
+    /// Reads `n` little-endian `u32` values.
+    pub fn u32s(&mut self, n: usize, what: &str) -> Result<Vec<u32>, AssetError> {
+        Ok(self.f32s(n, what)?.into_iter().map(f32::to_bits).collect())
     }
 
     /// Fails unless every byte has been read.

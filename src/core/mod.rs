@@ -7,6 +7,11 @@
 //!   tiled over an infinite plane), exact for the dipole model, with the
 //!   shell-core interreflection series; it is what the slab reference is
 //!   compared with.
+//! - [`radiance`]: `L_c` per vertex of a mesh in SH, with the hierarchical
+//!   evaluation of the `R_d` convolution.
+//! - [`transfer`]: per-vertex transfer matrices `M_T` for environment light.
 
 pub mod dipole;
+pub mod radiance;
 pub mod slab;
+pub mod transfer;

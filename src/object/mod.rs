@@ -1,0 +1,218 @@
+//! The "object" asset: one mesh wrapped in one material over one core, with
+//! everything that does not depend on view or light precomputed: per vertex
+//! the core radiance `L_c` in SH over light directions and the transfer
+//! matrix `M_T` for environment light. One material serves many meshes; one
+//! mesh with one material and core is precomputed once.
+//!
+//! File: the crate's asset container ([`crate::asset`]) of kind `"OBJ "`,
+//! a JSON [`Header`], then the payload, all little-endian:
+//! positions `3 f32`, normals `3 f32`, surface coordinates `2 f32` (mm),
+//! tangents `4 f32` per vertex; triangles `3 u32`; `L_c` coefficients
+//! `bands^2 x 3 f32` per vertex (`[k][c]`); transfer matrices
+//! `bands^2 x bands^2 f32` per vertex (row = local, column = object frame).
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use glam::{Vec2, Vec3, Vec4};
+use serde::{Deserialize, Serialize};
+
+use crate::asset::{self, AssetError, Reader, put_f32s, put_u32s};
+use crate::core::radiance::{self, CoreError, CoreSettings};
+use crate::core::transfer::{self, TransferSettings};
+use crate::geom::bvh::Bvh;
+use crate::mesh::Mesh;
+use crate::scene::HomogeneousCore;
+use crate::transport::material::Tables;
+
+/// Kind tag of object files.
+pub const KIND: &[u8; 4] = b"OBJ ";
+/// Layout version this build reads and writes.
+pub const VERSION: u32 = 1;
+/// Largest vertex count an object file may declare.
+pub const MAX_VERTICES: usize = 10_000_000;
+
+/// Settings of the object precompute.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSettings {
+    /// Core radiance.
+    #[serde(default)]
+    pub core: CoreSettings,
+    /// Transfer matrices.
+    #[serde(default)]
+    pub transfer: TransferSettings,
+}
+
+/// What the precompute measured.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ObjectStats {
+    /// Surface samples of the core radiance.
+    pub samples: usize,
+    /// Their spacing, mm.
+    pub spacing_mm: f64,
+    /// Kernel evaluations per vertex of the hierarchical sum.
+    pub evals_per_vertex: f64,
+    /// Shadow rays cast (core radiance + transfer).
+    pub rays: u64,
+    /// Wall time of the core radiance, s.
+    pub core_seconds: f64,
+    /// Wall time of the transfer matrices, s.
+    pub transfer_seconds: f64,
+}
+
+/// The JSON header of an object file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Header {
+    /// Content id of the material asset.
+    pub material_id: String,
+    /// The core below the shell.
+    pub core: HomogeneousCore,
+    /// Settings used.
+    pub settings: ObjectSettings,
+    /// Vertex count.
+    pub vertices: usize,
+    /// Triangle count.
+    pub triangles: usize,
+    /// Tile of the material, mm (the surface coordinates' period).
+    pub tile_mm: [f64; 2],
+    /// Measurements.
+    pub stats: ObjectStats,
+}
+
+/// An object asset in memory.
+#[derive(Clone, Debug)]
+pub struct ObjectAsset {
+    /// The header.
+    pub header: Header,
+    /// The mesh (with its surface coordinates and tangent frames).
+    pub mesh: Mesh,
+    /// `L_c` coefficients `[vertex][k][c]`.
+    pub core_radiance: Vec<f32>,
+    /// Transfer matrices `[vertex][i][j]`.
+    pub transfer: Vec<f32>,
+}
+
+impl ObjectAsset {
+    /// SH bands of `L_c`.
+    pub fn core_bands(&self) -> usize {
+        self.header.settings.core.bands
+    }
+
+    /// SH bands of the transfer matrices.
+    pub fn transfer_bands(&self) -> usize {
+        self.header.settings.transfer.bands
+    }
+
+    /// Precomputes an object: core radiance and transfer for `mesh` wrapped
+    /// in the material `tables` (content id `material_id`) over `core`.
+    pub fn precompute(
+        mesh: Mesh,
+        tables: &Tables,
+        material_id: &str,
+        core: &HomogeneousCore,
+        settings: &ObjectSettings,
+        progress: &(dyn Fn(f64) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<ObjectAsset, CoreError> {
+        settings.core.validate()?;
+        settings.transfer.validate()?;
+        if mesh.positions.len() > MAX_VERTICES {
+            return Err(CoreError::Mesh(format!("{} vertices; at most {MAX_VERTICES}", mesh.positions.len())));
+        }
+        let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+        let t0 = Instant::now();
+        let lc = radiance::compute(&mesh, &bvh, tables, core, &settings.core, &|f| progress(0.7 * f), cancel)?;
+        let core_seconds = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let tr = transfer::compute(&mesh, &bvh, &settings.transfer, &|f| progress(0.7 + 0.3 * f), cancel)?;
+        let transfer_seconds = t1.elapsed().as_secs_f64();
+        Ok(ObjectAsset {
+            header: Header {
+                material_id: material_id.to_string(),
+                core: *core,
+                settings: settings.clone(),
+                vertices: mesh.positions.len(),
+                triangles: mesh.triangles.len(),
+                tile_mm: tables.tile_mm,
+                stats: ObjectStats {
+                    samples: lc.samples,
+                    spacing_mm: lc.spacing_mm,
+                    evals_per_vertex: lc.evals_per_vertex,
+                    rays: lc.rays + tr.rays,
+                    core_seconds,
+                    transfer_seconds,
+                },
+            },
+            mesh,
+            core_radiance: lc.coeffs,
+            transfer: tr.matrices,
+        })
+    }
+
+    /// Encodes the object file.
+    pub fn encode(&self) -> Vec<u8> {
+        let m = &self.mesh;
+        let mut p = Vec::new();
+        put_f32s(&mut p, m.positions.iter().flat_map(|v| v.to_array()));
+        put_f32s(&mut p, m.normals.iter().flat_map(|v| v.to_array()));
+        put_f32s(&mut p, m.uv_mm.iter().flat_map(|v| v.to_array()));
+        put_f32s(&mut p, m.tangents.iter().flat_map(|v| v.to_array()));
+        put_u32s(&mut p, m.triangles.iter().flatten().copied());
+        put_f32s(&mut p, self.core_radiance.iter().copied());
+        put_f32s(&mut p, self.transfer.iter().copied());
+        asset::encode(KIND, VERSION, &self.header, &p)
+    }
+
+    /// Decodes an object file; returns the asset and its content id.
+    pub fn decode(bytes: &[u8]) -> Result<(ObjectAsset, String), AssetError> {
+        let d = asset::decode::<Header>(bytes, KIND, VERSION)?;
+        let h = d.header.clone();
+        let bad = |m: String| AssetError::Header(m);
+        h.settings.core.validate().map_err(|e| bad(e.to_string()))?;
+        h.settings.transfer.validate().map_err(|e| bad(e.to_string()))?;
+        if h.vertices == 0 || h.vertices > MAX_VERTICES || h.triangles == 0 || h.triangles > 4 * MAX_VERTICES {
+            return Err(bad(format!("{} vertices and {} triangles are out of range", h.vertices, h.triangles)));
+        }
+        let (nv, nt) = (h.vertices, h.triangles);
+        let mut r = Reader::new(&d.payload);
+        let pos = r.f32s(nv * 3, "positions")?;
+        let nrm = r.f32s(nv * 3, "normals")?;
+        let uv = r.f32s(nv * 2, "uv_mm")?;
+        let tan = r.f32s(nv * 4, "tangents")?;
+        let tri = r.u32s(nt * 3, "triangles")?;
+        let nc = h.settings.core.bands.pow(2);
+        let nm = h.settings.transfer.bands.pow(2);
+        let core_radiance = r.f32s(nv * nc * 3, "core radiance")?;
+        let transfer = r.f32s(nv * nm * nm, "transfer")?;
+        r.finish()?;
+        if [&pos, &nrm, &uv, &tan, &core_radiance, &transfer].iter().any(|a| a.iter().any(|x| !x.is_finite())) {
+            return Err(AssetError::Payload("a value is not finite".into()));
+        }
+        if let Some(i) = tri.iter().position(|&i| i as usize >= nv) {
+            return Err(AssetError::Payload(format!("triangle index {} at {i} is out of range", tri[i])));
+        }
+        let mesh = Mesh {
+            positions: pos.chunks_exact(3).map(Vec3::from_slice).collect(),
+            normals: nrm.chunks_exact(3).map(Vec3::from_slice).collect(),
+            uv_mm: uv.chunks_exact(2).map(Vec2::from_slice).collect(),
+            tangents: tan.chunks_exact(4).map(Vec4::from_slice).collect(),
+            triangles: tri.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+        };
+        Ok((ObjectAsset { header: h, mesh, core_radiance, transfer }, d.id))
+    }
+
+    /// Writes the object file atomically; returns its content id.
+    pub fn save(&self, path: &Path) -> Result<String, AssetError> {
+        let bytes = self.encode();
+        asset::write_atomic(path, &bytes)?;
+        Ok(asset::content_id(&bytes))
+    }
+
+    /// Reads an object file.
+    pub fn load(path: &Path) -> Result<(ObjectAsset, String), AssetError> {
+        ObjectAsset::decode(&std::fs::read(path)?)
+    }
+}
