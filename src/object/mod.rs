@@ -18,6 +18,8 @@ use std::time::Instant;
 use glam::{Vec2, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
 
+pub mod render;
+
 use crate::asset::{self, AssetError, Reader, put_f32s, put_u32s};
 use crate::core::radiance::{self, CoreError, CoreSettings};
 use crate::core::transfer::{self, TransferSettings};

@@ -328,8 +328,9 @@ impl MeshReference {
         Ok(MeshRenderOutput { mean, stderr, coverage, stats, missing_exits })
     }
 
-    /// Checks a camera and prepares its rays for an image of this aspect ratio.
-    fn camera_rays(&self, camera: &MeshCamera, aspect: f64) -> Result<CameraRays, ReferenceError> {
+    /// Checks a camera and prepares its rays for an image of aspect `width /
+    /// height`, starting outside this object's bounding sphere.
+    pub fn camera_rays(&self, camera: &MeshCamera, aspect: f64) -> Result<CameraRays, ReferenceError> {
         let frame = |forward: DVec3, up: DVec3| -> Result<(DVec3, DVec3), ReferenceError> {
             let up = unit(up, "camera.up")?;
             let right = forward.cross(up);
@@ -521,7 +522,7 @@ impl MeshReference {
 
 /// A camera's rays: `ray(sx, sy)` for image coordinates in [-1, 1]^2 (x
 /// right, y up).
-struct CameraRays {
+pub struct CameraRays {
     origin: DVec3,
     right: DVec3,
     up: DVec3,
@@ -532,7 +533,9 @@ struct CameraRays {
 }
 
 impl CameraRays {
-    fn ray(&self, sx: f64, sy: f64) -> (DVec3, DVec3) {
+    /// The ray `(origin, unit direction)` through image coordinates
+    /// `(sx, sy)` in `[-1, 1]^2` (x right, y up).
+    pub fn ray(&self, sx: f64, sy: f64) -> (DVec3, DVec3) {
         let off = self.right * (sx * self.half[0]) + self.up * (sy * self.half[1]);
         if self.orthographic {
             (self.origin + off, self.forward)
