@@ -139,6 +139,8 @@ pub fn run(a: Args) -> Result<()> {
         evals_per_vertex = s.evals_per_vertex,
         core_s = s.core_seconds,
         transfer_s = s.transfer_seconds,
+        area_mm2 = s.area_mm2,
+        uv_stretch = ?s.uv_stretch,
         seconds = start.elapsed().as_secs_f64(),
         "object written"
     );

@@ -49,6 +49,7 @@ pub struct ObjectSettings {
 
 /// What the precompute measured.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ObjectStats {
     /// Surface samples of the core radiance.
     pub samples: usize,
@@ -62,6 +63,13 @@ pub struct ObjectStats {
     pub core_seconds: f64,
     /// Wall time of the transfer matrices, s.
     pub transfer_seconds: f64,
+    /// Surface area, mm^2.
+    #[serde(default)]
+    pub area_mm2: f64,
+    /// UV stretch of the surface coordinates (UV area over surface area per
+    /// triangle; 1 is isometric), as measured on this mesh.
+    #[serde(default)]
+    pub uv_stretch: Option<crate::mesh::UvStretch>,
 }
 
 /// The JSON header of an object file.
@@ -146,6 +154,8 @@ impl ObjectAsset {
                     rays: lc.rays + tr.rays,
                     core_seconds,
                     transfer_seconds,
+                    area_mm2: mesh.surface_area_mm2(),
+                    uv_stretch: Some(mesh.uv_stretch()),
                 },
             },
             mesh,
