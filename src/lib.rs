@@ -14,7 +14,7 @@
 //! - [`asset`]: the versioned, checksummed container every asset file uses.
 //! - [`scene`]: the JSON scene document (schema in `api/scene.schema.json`).
 //! - [`mod@reference`]: the brute-force volumetric path tracer (ground truth).
-//! - [`image_io`]: EXR and PNG output.
+//! - [`image_io`]: EXR and PNG output; [`envmap`]: HDR environment maps to SH.
 //!
 //! Conventions (units, frames, the exact meaning of every tabulated function)
 //! are those of `PHYSICS.md` in the design folder; where this crate chooses,
@@ -22,6 +22,7 @@
 
 pub mod asset;
 pub mod core;
+pub mod envmap;
 pub mod geom;
 pub mod hemisphere;
 pub mod image_io;
