@@ -13,6 +13,7 @@ use srtf::object::{ObjectAsset, ObjectSettings};
 use srtf::reference::DirectionalLight;
 use srtf::reference::mesh::MeshCamera;
 use srtf::scene::{HomogeneousCore, RenderSpec};
+use srtf::transport::material::Tables;
 use srtf::transport::{Precompute, Settings};
 use srtf::volume::presets::{PresetSpec, build, measured};
 use std::sync::atomic::AtomicBool;
@@ -22,8 +23,8 @@ fn skin1() -> HomogeneousCore {
     HomogeneousCore { sigma_s: m.sigma_s_prime, sigma_a: m.sigma_a, g: 0.0 }
 }
 
-#[test]
-fn sphere_front_and_back_lit() {
+/// A homogeneous skin1 shell, 0.8 mm thick, one texel, 8 x 8 directions.
+fn skin1_shell() -> Tables {
     let vol = build(&PresetSpec::Homogeneous {
         material: "skin1".into(),
         g: 0.0,
@@ -31,18 +32,22 @@ fn sphere_front_and_back_lit() {
         voxel_size_mm: Some(0.05),
     })
     .unwrap();
-    let n = 8;
     let s = Settings {
         texels: [1, 1],
-        view_n: n,
-        light_n: n,
+        view_n: 8,
+        light_n: 8,
         photons: 400,
         light_group: 64,
         batches: 8,
         ..Settings::default()
     };
+    Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+}
+
+#[test]
+fn sphere_front_and_back_lit() {
     let t0 = std::time::Instant::now();
-    let tables = Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let tables = skin1_shell();
     eprintln!("material: {:.1} s", t0.elapsed().as_secs_f64());
     let (mesh, _) = uv_sphere(10.0, 48, 96).unwrap();
     let t1 = std::time::Instant::now();
@@ -94,23 +99,7 @@ fn sphere_front_and_back_lit() {
 
 #[test]
 fn torus_front_and_back_lit() {
-    let vol = build(&PresetSpec::Homogeneous {
-        material: "skin1".into(),
-        g: 0.0,
-        dims: Some([4, 4, 16]),
-        voxel_size_mm: Some(0.05),
-    })
-    .unwrap();
-    let s = Settings {
-        texels: [1, 1],
-        view_n: 8,
-        light_n: 8,
-        photons: 400,
-        light_group: 64,
-        batches: 8,
-        ..Settings::default()
-    };
-    let tables = Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
+    let tables = skin1_shell();
     let (mesh, _) = torus(10.0, 4.0, 96, 48).unwrap();
     let obj = ObjectAsset::precompute(
         mesh,
