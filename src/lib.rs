@@ -8,6 +8,7 @@
 //!
 //! The modules follow the data flow:
 //! - [`volume`]: the base volume, its file formats, validation and presets.
+//! - [`gpu`]: the wgpu device thread, frame readback and shaders (the only module using wgpu).
 //! - [`phase`], [`sampling`], [`hemisphere`]: shared physics and quadrature.
 //! - [`sh`]: real spherical harmonics: evaluation, rotation, projection, windows.
 //! - [`transport`]: the shell transport precompute (the "material" asset).
@@ -24,6 +25,7 @@ pub mod asset;
 pub mod core;
 pub mod envmap;
 pub mod geom;
+pub mod gpu;
 pub mod hemisphere;
 pub mod image_io;
 pub mod mesh;

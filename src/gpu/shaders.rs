@@ -1,0 +1,146 @@
+//! The WGSL sources under `shaders/`, compiled into the binary, and the one
+//! preprocessing step they get: `#import`.
+//!
+//! Each entry-point file is named for its pass; definitions shared between
+//! passes (structs mirrored by `#[repr(C)]` Rust types, common functions)
+//! live in `shaders/shared/`. A line of the form
+//!
+//! ```text
+//! #import shared/test_pattern.wgsl
+//! ```
+//!
+//! (the `#` in the first column) is replaced by that file's composed source;
+//! each file is included at most once per composed module, so two imports of
+//! the same shared file do not define its items twice, and a cycle is an
+//! error. Nothing else is rewritten, so naga's line numbers in a composed
+//! module are those of the files laid end to end.
+//!
+//! A new `.wgsl` file must be added to [`FILES`]; the `shaders_validate` test
+//! fails on any file under `shaders/` that is missing there, and validates the
+//! composed source of every file with naga (no GPU needed).
+
+/// Every WGSL file, as (path relative to `shaders/`, source text).
+pub const FILES: &[(&str, &str)] = &[
+    ("shared/test_pattern.wgsl", include_str!("../../shaders/shared/test_pattern.wgsl")),
+    ("test_gradient.wgsl", include_str!("../../shaders/test_gradient.wgsl")),
+    ("test_gradient_compute.wgsl", include_str!("../../shaders/test_gradient_compute.wgsl")),
+];
+
+/// The directive that includes another file.
+const IMPORT: &str = "#import ";
+
+/// Errors composing a shader's source.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ShaderError {
+    /// The named file is not in [`FILES`].
+    #[error("shader {name:?} is not one of the files under shaders/ (listed in srtf::gpu::shaders::FILES)")]
+    Unknown {
+        /// The requested or imported path.
+        name: String,
+    },
+    /// A file imports itself, directly or through others.
+    #[error("shader import cycle: {chain}")]
+    Cycle {
+        /// The chain of imports, `a -> b -> a`.
+        chain: String,
+    },
+}
+
+/// The raw source of one file (imports not expanded).
+pub fn raw(name: &str) -> Result<&'static str, ShaderError> {
+    FILES.iter().find(|(n, _)| *n == name).map(|(_, s)| *s).ok_or_else(|| ShaderError::Unknown { name: name.into() })
+}
+
+/// The source of `name` with its imports expanded from [`FILES`]: what is
+/// handed to naga and to `wgpu::Device::create_shader_module`.
+pub fn compose(name: &str) -> Result<String, ShaderError> {
+    compose_with(name, &|n| raw(n).ok().map(str::to_owned))
+}
+
+/// [`compose`] with sources from `lookup` (for example files read from disk),
+/// which returns `None` for an unknown name.
+pub fn compose_with(name: &str, lookup: &dyn Fn(&str) -> Option<String>) -> Result<String, ShaderError> {
+    let mut out = String::new();
+    let mut included = Vec::new();
+    let mut stack = Vec::new();
+    expand(name, lookup, &mut included, &mut stack, &mut out)?;
+    Ok(out)
+}
+
+fn expand(
+    name: &str,
+    lookup: &dyn Fn(&str) -> Option<String>,
+    included: &mut Vec<String>,
+    stack: &mut Vec<String>,
+    out: &mut String,
+) -> Result<(), ShaderError> {
+    if stack.iter().any(|s| s == name) {
+        let mut chain = stack.join(" -> ");
+        chain.push_str(" -> ");
+        chain.push_str(name);
+        return Err(ShaderError::Cycle { chain });
+    }
+    if included.iter().any(|s| s == name) {
+        return Ok(());
+    }
+    let source = lookup(name).ok_or_else(|| ShaderError::Unknown { name: name.into() })?;
+    stack.push(name.to_owned());
+    for line in source.lines() {
+        match line.strip_prefix(IMPORT) {
+            Some(import) => expand(import.trim(), lookup, included, stack, out)?,
+            None => {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+    }
+    stack.pop();
+    included.push(name.to_owned());
+    Ok(())
+}
+
+/// A `wgpu` shader module from the composed source of `name`.
+pub fn module(device: &wgpu::Device, name: &str) -> Result<wgpu::ShaderModule, ShaderError> {
+    let source = compose(name)?;
+    Ok(device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(name),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn files(name: &str) -> Option<String> {
+        let text = match name {
+            "a.wgsl" => "#import shared/s.wgsl\n#import shared/s.wgsl\nfn a() {}",
+            "shared/s.wgsl" => "fn s() {}",
+            "loop.wgsl" => "#import shared/loop2.wgsl",
+            "shared/loop2.wgsl" => "#import loop.wgsl",
+            "missing.wgsl" => "#import nowhere.wgsl",
+            _ => return None,
+        };
+        Some(text.into())
+    }
+
+    #[test]
+    fn imports_expand_once_in_place() {
+        assert_eq!(compose_with("a.wgsl", &files).unwrap(), "fn s() {}\nfn a() {}\n");
+    }
+
+    #[test]
+    fn cycles_and_unknown_files_are_errors() {
+        let err = compose_with("loop.wgsl", &files).unwrap_err();
+        assert_eq!(err, ShaderError::Cycle { chain: "loop.wgsl -> shared/loop2.wgsl -> loop.wgsl".into() });
+        let err = compose_with("missing.wgsl", &files).unwrap_err();
+        assert_eq!(err, ShaderError::Unknown { name: "nowhere.wgsl".into() });
+    }
+
+    #[test]
+    fn every_listed_file_composes() {
+        for (name, _) in FILES {
+            compose(name).unwrap();
+        }
+    }
+}
