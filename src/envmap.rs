@@ -121,7 +121,11 @@ fn decode_exr(bytes: &[u8]) -> Result<Image, EnvError> {
         .all_attributes()
         .from_buffered(Cursor::new(bytes))
         .map_err(|e| EnvError::Decode(format!("OpenEXR: {e}")))?;
-    image.layer_data.channel_data.pixels.map_err(|size| EnvError::Decode(format!("OpenEXR: {size} pixels is out of range")))
+    image
+        .layer_data
+        .channel_data
+        .pixels
+        .map_err(|size| EnvError::Decode(format!("OpenEXR: {size} pixels is out of range")))
 }
 
 fn decode_hdr(bytes: &[u8]) -> Result<Image, EnvError> {
