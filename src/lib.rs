@@ -13,6 +13,7 @@
 //! - [`sh`]: real spherical harmonics: evaluation, rotation, projection, windows.
 //! - [`transport`]: the shell transport precompute (the "material" asset).
 //! - [`asset`]: the versioned, checksummed container every asset file uses.
+//! - [`compress`]: SVD and SH compression of a material for the GPU, its asset, CPU evaluation.
 //! - [`scene`]: the JSON scene document (schema in `api/scene.schema.json`).
 //! - [`mod@reference`]: the brute-force volumetric path tracer (ground truth).
 //! - [`image_io`]: EXR and PNG output; [`envmap`]: HDR environment maps to SH.
@@ -22,6 +23,7 @@
 //! the choice is written in the module that makes it.
 
 pub mod asset;
+pub mod compress;
 pub mod core;
 pub mod envmap;
 pub mod geom;
