@@ -5,7 +5,7 @@
 use std::f64::consts::PI;
 use std::sync::atomic::AtomicBool;
 
-use glam::{DVec3, Vec3};
+use glam::DVec3;
 use srtf::core::dipole::Dipole;
 use srtf::core::radiance::{
     self, CoreSettings, NearField, ProjectionDirections, brute_force, direct, eval_rgb, place_samples, vertex_point,
@@ -21,11 +21,10 @@ use srtf::scene::HomogeneousCore;
 use srtf::sh;
 use srtf::transport::Settings;
 use srtf::transport::material::Tables;
-use srtf::volume::presets::{measured, splitmix64};
+use srtf::volume::presets::splitmix64;
 
 fn core(name: &str) -> HomogeneousCore {
-    let m = measured(name).unwrap();
-    HomogeneousCore { sigma_s: m.sigma_s_prime, sigma_a: m.sigma_a, g: 0.0 }
+    HomogeneousCore::measured(name, 0.0).unwrap()
 }
 
 /// Synthetic material tables: `f_irra = scale(texel) * rgb * mu_l` (the
@@ -305,5 +304,4 @@ fn bad_settings_are_refused() {
         let r = radiance::compute(&mesh, &bvh, &t, &core("marble"), &s, &|_| {}, &AtomicBool::new(false));
         assert!(matches!(r, Err(radiance::CoreError::Settings(_))), "{s:?}");
     }
-    let _ = Vec3::ZERO;
 }

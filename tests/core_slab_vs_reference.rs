@@ -15,12 +15,11 @@ use srtf::scene::{HomogeneousCore, RenderSpec};
 use srtf::transport::material::Tables;
 use srtf::transport::{Precompute, Settings};
 use srtf::volume::BaseVolume;
-use srtf::volume::presets::{PresetSpec, build, measured};
+use srtf::volume::presets::{PresetSpec, build};
 use std::sync::atomic::AtomicBool;
 
 fn skin1() -> HomogeneousCore {
-    let m = measured("skin1").unwrap();
-    HomogeneousCore { sigma_s: m.sigma_s_prime, sigma_a: m.sigma_a, g: 0.0 }
+    HomogeneousCore::measured("skin1", 0.0).unwrap()
 }
 
 /// One direction at the pole for views and lights (the 1x1 grid's sample).

@@ -15,12 +15,11 @@ use srtf::reference::mesh::MeshCamera;
 use srtf::scene::{HomogeneousCore, RenderSpec};
 use srtf::transport::material::Tables;
 use srtf::transport::{Precompute, Settings};
-use srtf::volume::presets::{PresetSpec, build, measured};
+use srtf::volume::presets::{PresetSpec, build};
 use std::sync::atomic::AtomicBool;
 
 fn skin1() -> HomogeneousCore {
-    let m = measured("skin1").unwrap();
-    HomogeneousCore { sigma_s: m.sigma_s_prime, sigma_a: m.sigma_a, g: 0.0 }
+    HomogeneousCore::measured("skin1", 0.0).unwrap()
 }
 
 /// A homogeneous skin1 shell, 0.8 mm thick, one texel, 8 x 8 directions.

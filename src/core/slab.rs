@@ -262,11 +262,9 @@ pub fn predict(tables: &Tables, core: &SlabCore, light: usize, view: usize, seri
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::volume::presets::measured;
 
     fn core(name: &str) -> HomogeneousCore {
-        let m = measured(name).unwrap();
-        HomogeneousCore { sigma_s: m.sigma_s_prime, sigma_a: m.sigma_a, g: 0.0 }
+        HomogeneousCore::measured(name, 0.0).unwrap()
     }
 
     // PHYSICS.md: a flat slab with uniform f_irra gives L_c = R_d,tot f_irra / pi.

@@ -34,6 +34,15 @@ impl HomogeneousCore {
         std::array::from_fn(|c| self.sigma_s[c] as f64 + self.sigma_a[c] as f64)
     }
 
+    /// A material of the measured table (PHYSICS.md) with Henyey-Greenstein
+    /// `g`: the table's reduced `sigma_s'` becomes `sigma_s = sigma_s' / (1 - g)`.
+    /// `None` for an unknown name; `g` is not checked here.
+    pub fn measured(name: &str, g: f32) -> Option<HomogeneousCore> {
+        let row = measured(name)?;
+        let s = 1.0 / (1.0 - g);
+        Some(HomogeneousCore { sigma_s: row.sigma_s_prime.map(|v| v * s), sigma_a: row.sigma_a, g })
+    }
+
     /// Single-scattering albedo per channel (0 where `sigma_t` is 0).
     pub fn albedo(&self) -> [f64; 3] {
         let t = self.sigma_t();
@@ -112,14 +121,12 @@ impl CoreSpec {
             CoreSpec::Absorber(_) => Ok(None),
             CoreSpec::Measured(m) => {
                 check_g(m.g)?;
-                let row = measured(&m.measured).ok_or_else(|| {
+                HomogeneousCore::measured(&m.measured, m.g).map(Some).ok_or_else(|| {
                     (
                         "measured".to_string(),
                         format!("unknown material {:?}; known: {}", m.measured, measured_names().join(", ")),
                     )
-                })?;
-                let s = 1.0 / (1.0 - m.g);
-                Ok(Some(HomogeneousCore { sigma_s: row.sigma_s_prime.map(|v| v * s), sigma_a: row.sigma_a, g: m.g }))
+                })
             }
             CoreSpec::Coefficients(c) => {
                 check_g(c.g)?;
