@@ -16,6 +16,7 @@
 //! - [`compress`]: SVD and SH compression of a material for the GPU, its asset, CPU evaluation.
 //! - [`scene`]: the JSON scene document (schema in `api/scene.schema.json`).
 //! - [`mod@reference`]: the brute-force volumetric path tracer (ground truth).
+//! - [`render`]: the resident GPU renderer and its CPU twin (the compressed formulas per pixel).
 //! - [`image_io`]: EXR and PNG output; [`envmap`]: HDR environment maps to SH.
 //!
 //! Conventions (units, frames, the exact meaning of every tabulated function)
@@ -34,6 +35,7 @@ pub mod mesh;
 pub mod object;
 pub mod phase;
 pub mod reference;
+pub mod render;
 pub mod sampling;
 pub mod scene;
 pub mod sh;

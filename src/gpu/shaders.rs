@@ -21,7 +21,11 @@
 
 /// Every WGSL file, as (path relative to `shaders/`, source text).
 pub const FILES: &[(&str, &str)] = &[
+    ("shared/render.wgsl", include_str!("../../shaders/shared/render.wgsl")),
     ("shared/test_pattern.wgsl", include_str!("../../shaders/shared/test_pattern.wgsl")),
+    ("render/raster.wgsl", include_str!("../../shaders/render/raster.wgsl")),
+    ("render/resolve.wgsl", include_str!("../../shaders/render/resolve.wgsl")),
+    ("render/vertex.wgsl", include_str!("../../shaders/render/vertex.wgsl")),
     ("test_gradient.wgsl", include_str!("../../shaders/test_gradient.wgsl")),
     ("test_gradient_compute.wgsl", include_str!("../../shaders/test_gradient_compute.wgsl")),
 ];

@@ -331,46 +331,13 @@ impl MeshReference {
     /// Checks a camera and prepares its rays for an image of aspect `width /
     /// height`, starting outside this object's bounding sphere.
     pub fn camera_rays(&self, camera: &MeshCamera, aspect: f64) -> Result<CameraRays, ReferenceError> {
-        let frame = |forward: DVec3, up: DVec3| -> Result<(DVec3, DVec3), ReferenceError> {
-            let up = unit(up, "camera.up")?;
-            let right = forward.cross(up);
-            if right.length() < 1e-9 {
-                return Err(invalid("camera.up", "must not be parallel to the view direction"));
-            }
-            let right = right.normalize();
-            Ok((right, right.cross(forward)))
-        };
-        match *camera {
-            MeshCamera::Orthographic { centre, towards_camera, up, view_height } => {
-                if !centre.is_finite() {
-                    return Err(invalid("camera.centre", "must be finite"));
-                }
-                if !(view_height.is_finite() && view_height > 0.0) {
-                    return Err(invalid("camera.view_height", format!("{view_height}: must be finite and > 0 mm")));
-                }
-                let forward = -unit(towards_camera, "camera.towards_camera")?;
-                let (right, up) = frame(forward, up)?;
-                // Start every ray behind the object's bounding sphere.
-                let back = (centre - self.centre).length() + self.radius + 1.0 + 0.5 * view_height * aspect.max(1.0);
-                let half = [0.5 * view_height * aspect, 0.5 * view_height];
-                Ok(CameraRays { origin: centre - forward * back, right, up, forward, half, orthographic: true })
-            }
-            MeshCamera::Perspective { position, look_at, up, fov_y_deg } => {
-                if !position.is_finite() || !look_at.is_finite() {
-                    return Err(invalid("camera", "position and look_at must be finite"));
-                }
-                if !(fov_y_deg.is_finite() && fov_y_deg > 0.0 && fov_y_deg < 180.0) {
-                    return Err(invalid("camera.fov_y_deg", format!("{fov_y_deg}: must be within (0, 180) degrees")));
-                }
-                let forward = unit(look_at - position, "camera.look_at - camera.position")?;
-                let (right, up) = frame(forward, up)?;
-                if self.contains(position) {
-                    return Err(invalid("camera.position", "is inside the object; the camera must be outside"));
-                }
-                let tan = (0.5 * fov_y_deg.to_radians()).tan();
-                Ok(CameraRays { origin: position, right, up, forward, half: [tan * aspect, tan], orthographic: false })
-            }
+        if let MeshCamera::Perspective { position, .. } = camera
+            && position.is_finite()
+            && self.contains(*position)
+        {
+            return Err(invalid("camera.position", "is inside the object; the camera must be outside"));
         }
+        CameraRays::new(camera, self.centre, self.radius, aspect)
     }
 
     /// One path for channel `c` from `o` (outside) along the unit `d`:
@@ -533,6 +500,71 @@ pub struct CameraRays {
 }
 
 impl CameraRays {
+    /// Checks a camera and prepares its rays for an image of aspect `width /
+    /// height`; an orthographic camera's rays start outside the sphere
+    /// `(centre, radius)` that bounds the object.
+    pub fn new(camera: &MeshCamera, centre: DVec3, radius: f64, aspect: f64) -> Result<CameraRays, ReferenceError> {
+        let frame = |forward: DVec3, up: DVec3| -> Result<(DVec3, DVec3), ReferenceError> {
+            let up = unit(up, "camera.up")?;
+            let right = forward.cross(up);
+            if right.length() < 1e-9 {
+                return Err(invalid("camera.up", "must not be parallel to the view direction"));
+            }
+            let right = right.normalize();
+            Ok((right, right.cross(forward)))
+        };
+        match *camera {
+            MeshCamera::Orthographic { centre: c, towards_camera, up, view_height } => {
+                if !c.is_finite() {
+                    return Err(invalid("camera.centre", "must be finite"));
+                }
+                if !(view_height.is_finite() && view_height > 0.0) {
+                    return Err(invalid("camera.view_height", format!("{view_height}: must be finite and > 0 mm")));
+                }
+                let forward = -unit(towards_camera, "camera.towards_camera")?;
+                let (right, up) = frame(forward, up)?;
+                // Start every ray behind the object's bounding sphere.
+                let back = (c - centre).length() + radius + 1.0 + 0.5 * view_height * aspect.max(1.0);
+                let half = [0.5 * view_height * aspect, 0.5 * view_height];
+                Ok(CameraRays { origin: c - forward * back, right, up, forward, half, orthographic: true })
+            }
+            MeshCamera::Perspective { position, look_at, up, fov_y_deg } => {
+                if !position.is_finite() || !look_at.is_finite() {
+                    return Err(invalid("camera", "position and look_at must be finite"));
+                }
+                if !(fov_y_deg.is_finite() && fov_y_deg > 0.0 && fov_y_deg < 180.0) {
+                    return Err(invalid("camera.fov_y_deg", format!("{fov_y_deg}: must be within (0, 180) degrees")));
+                }
+                let forward = unit(look_at - position, "camera.look_at - camera.position")?;
+                let (right, up) = frame(forward, up)?;
+                let tan = (0.5 * fov_y_deg.to_radians()).tan();
+                Ok(CameraRays { origin: position, right, up, forward, half: [tan * aspect, tan], orthographic: false })
+            }
+        }
+    }
+
+    /// The ray origin (orthographic: the image centre's ray origin; pinhole:
+    /// the pinhole), world, mm.
+    pub fn origin(&self) -> DVec3 {
+        self.origin
+    }
+
+    /// The image's right, up and forward (into the scene) unit vectors.
+    pub fn basis(&self) -> [DVec3; 3] {
+        [self.right, self.up, self.forward]
+    }
+
+    /// Half the view's width and height: mm (orthographic) or tangents of
+    /// the half angles (perspective).
+    pub fn half_extent(&self) -> [f64; 2] {
+        self.half
+    }
+
+    /// Whether the projection is parallel.
+    pub fn is_orthographic(&self) -> bool {
+        self.orthographic
+    }
+
     /// The ray `(origin, unit direction)` through image coordinates
     /// `(sx, sy)` in `[-1, 1]^2` (x right, y up).
     pub fn ray(&self, sx: f64, sy: f64) -> (DVec3, DVec3) {

@@ -1,0 +1,54 @@
+// Visibility pass of the SRTF renderer: rasterises the object's triangles
+// (a non-indexed draw of 3 x triangles vertices, each fetching its corner
+// from the storage buffers) and writes, per pixel, the front-facing triangle
+// seen (its index + 1; 0 is background or a back face, as the CPU renderers'
+// rays see it) and the perspective-correct barycentrics (b1, b2). Shading is
+// deferred to `resolve.wgsl`, so each covered pixel is shaded once.
+#import shared/render.wgsl
+
+@group(0) @binding(0) var<uniform> frame: Frame;
+@group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
+@group(0) @binding(2) var<storage, read> indices: array<u32>;
+
+struct VsOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) @interpolate(flat) triangle: u32,
+    @location(1) bary: vec2<f32>,
+}
+
+@vertex
+fn vs_main(@builtin(vertex_index) vi: u32) -> VsOut {
+    let corner = vi % 3u;
+    let p = vertices[indices[vi]].position.xyz;
+    var out: VsOut;
+    out.clip = camera_clip(frame.camera, p);
+    out.triangle = vi / 3u + 1u;
+    out.bary = vec2<f32>(select(0.0, 1.0, corner == 1u), select(0.0, 1.0, corner == 2u));
+    return out;
+}
+
+struct FsOut {
+    @location(0) triangle: u32,
+    @location(1) bary: vec2<f32>,
+}
+
+@fragment
+fn fs_main(in: VsOut, @builtin(front_facing) front: bool) -> FsOut {
+    var out: FsOut;
+    out.triangle = select(0u, in.triangle, front);
+    out.bary = in.bary;
+    return out;
+}
+
+// The shadow pass: depth only, from light `shadow_light` (a push of the
+// layer index through the uniform below).
+struct ShadowPass {
+    light: vec4<u32>,
+}
+@group(1) @binding(0) var<uniform> shadow_pass: ShadowPass;
+
+@vertex
+fn vs_shadow(@builtin(vertex_index) vi: u32) -> @builtin(position) vec4<f32> {
+    let p = vertices[indices[vi]].position.xyz;
+    return shadow_clip(frame.lights[shadow_pass.light.x].shadow, p);
+}

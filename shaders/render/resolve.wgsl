@@ -1,0 +1,322 @@
+// Shading pass of the SRTF renderer (deferred, one invocation per pixel):
+// reads the triangle and barycentrics the visibility pass left, rebuilds the
+// surface point, its local frame and texel, and evaluates the compressed
+// SRTF exactly as `srtf::compress::eval` does (bilinear between the sampled
+// views and lights of the hemisphere grid), with the per-vertex terms of
+// `vertex.wgsl` interpolated barycentrically:
+//   local:       sum_l [f_shell(t, w_v, w_l) V_l + f_core(t, w_v) max(0, L_c(w_l))] E_l
+//   environment: sum_i c_i(t, w_v) (M_T L)_i + f_core(t, w_v) max(0, sum_k c_k L_k)
+// Uncovered pixels return at once. Compressed arrays are storage buffers of
+// the packed codes (`srtf::compress::quant`), decoded here: on a software
+// rasteriser a buffer load is far cheaper than a texture fetch.
+#import shared/render.wgsl
+
+@group(0) @binding(0) var<uniform> frame: Frame;
+@group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
+@group(0) @binding(2) var<storage, read> indices: array<u32>;
+@group(0) @binding(3) var<storage, read> shading: array<vec4<f32>>;
+@group(0) @binding(4) var vis_triangle: texture_2d<u32>;
+@group(0) @binding(5) var vis_bary: texture_2d<f32>;
+@group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
+@group(0) @binding(7) var output: texture_storage_2d<rgba32float, write>;
+
+@group(1) @binding(0) var<uniform> material: Material;
+@group(1) @binding(1) var<storage, read> maps: array<u32>;
+@group(1) @binding(2) var<storage, read> weights: array<u32>;
+@group(1) @binding(3) var<storage, read> shell_sh: array<u32>;
+@group(1) @binding(4) var<storage, read> core_maps: array<u32>;
+// (scale, offset) pairs as f32 bits, then the view-group table.
+@group(1) @binding(5) var<storage, read> ptable: array<u32>;
+
+// Up to 32 terms x 3 channels.
+const MAX_SCALARS: u32 = 96u;
+
+fn decode(format: u32, w0: u32, w1: u32, w2: u32, w3: u32) -> vec4<f32> {
+    switch format {
+        case 0u: {
+            return unpack4x8unorm(w0);
+        }
+        case 1u: {
+            return vec4<f32>(unpack2x16unorm(w0), unpack2x16unorm(w1));
+        }
+        case 2u: {
+            return vec4<f32>(unpack2x16float(w0), unpack2x16float(w1));
+        }
+        default: {
+            return vec4<f32>(bitcast<f32>(w0), bitcast<f32>(w1), bitcast<f32>(w2), bitcast<f32>(w3));
+        }
+    }
+}
+
+// Words per RGBA texel of a format.
+fn words(format: u32) -> u32 {
+    switch format {
+        case 0u: {
+            return 1u;
+        }
+        case 1u, 2u: {
+            return 2u;
+        }
+        default: {
+            return 4u;
+        }
+    }
+}
+
+// The RGBA texel `t` (codes, before scale and offset) of each array.
+fn fetch_maps(t: u32) -> vec4<f32> {
+    let f = material.formats.x;
+    let b = t * words(f);
+    switch f {
+        case 0u: {
+            return decode(f, maps[b], 0u, 0u, 0u);
+        }
+        case 1u, 2u: {
+            return decode(f, maps[b], maps[b + 1u], 0u, 0u);
+        }
+        default: {
+            return decode(f, maps[b], maps[b + 1u], maps[b + 2u], maps[b + 3u]);
+        }
+    }
+}
+
+fn fetch_weights(t: u32) -> vec4<f32> {
+    let f = material.formats.y;
+    let b = t * words(f);
+    switch f {
+        case 0u: {
+            return decode(f, weights[b], 0u, 0u, 0u);
+        }
+        case 1u, 2u: {
+            return decode(f, weights[b], weights[b + 1u], 0u, 0u);
+        }
+        default: {
+            return decode(f, weights[b], weights[b + 1u], weights[b + 2u], weights[b + 3u]);
+        }
+    }
+}
+
+fn fetch_sh(t: u32) -> vec4<f32> {
+    let f = material.formats.z;
+    let b = t * words(f);
+    switch f {
+        case 0u: {
+            return decode(f, shell_sh[b], 0u, 0u, 0u);
+        }
+        case 1u, 2u: {
+            return decode(f, shell_sh[b], shell_sh[b + 1u], 0u, 0u);
+        }
+        default: {
+            return decode(f, shell_sh[b], shell_sh[b + 1u], shell_sh[b + 2u], shell_sh[b + 3u]);
+        }
+    }
+}
+
+fn fetch_core(t: u32) -> vec4<f32> {
+    let f = material.formats.w;
+    let b = t * words(f);
+    switch f {
+        case 0u: {
+            return decode(f, core_maps[b], 0u, 0u, 0u);
+        }
+        case 1u, 2u: {
+            return decode(f, core_maps[b], core_maps[b + 1u], 0u, 0u);
+        }
+        default: {
+            return decode(f, core_maps[b], core_maps[b + 1u], core_maps[b + 2u], core_maps[b + 3u]);
+        }
+    }
+}
+
+// (scale, offset) of map `m` of the array whose pairs start at word `base`.
+fn param(base: u32, m: u32) -> vec2<f32> {
+    return vec2<f32>(bitcast<f32>(ptable[base + 2u * m]), bitcast<f32>(ptable[base + 2u * m + 1u]));
+}
+
+// f_core(t, view sample v), RGB.
+fn core_at(texel: u32, v: u32) -> vec3<f32> {
+    let nt = material.grid.x * material.grid.y;
+    let code = fetch_core(v * nt + texel).xyz;
+    let p0 = param(material.params.w, v * 3u);
+    let p1 = param(material.params.w, v * 3u + 1u);
+    let p2 = param(material.params.w, v * 3u + 2u);
+    return vec3<f32>(p0.y + p0.x * code.x, p1.y + p1.x * code.y, p2.y + p2.x * code.z);
+}
+
+// The local shell term at view sample v for the light lookup `ls`:
+// sum_l a_l sum_j W[v][j][l] E[g(v)][j][t], RGB.
+fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
+    let k = material.terms.x;
+    let mc = material.terms.y;
+    let wc = material.terms.z;
+    let nt = material.grid.x * material.grid.y;
+    let nl = material.grid.w * material.grid.w;
+    // Weights: light-interpolated codes, then each map's scale and offset
+    // (affine per map, so the bilinear sum commutes with it).
+    var w: array<f32, 96>;
+    let ws = material.scalars.y;
+    let wl = (ws + 3u) / 4u;
+    let wsum = ls.weights.x + ls.weights.y + ls.weights.z + ls.weights.w;
+    for (var q = 0u; q < wl; q++) {
+        let layer = (v * wl + q) * nl;
+        var acc = vec4<f32>(0.0);
+        for (var c = 0u; c < 4u; c++) {
+            let a = ls.weights[c];
+            if a != 0.0 {
+                acc += a * fetch_weights(layer + ls.samples[c]);
+            }
+        }
+        for (var lane = 0u; lane < 4u; lane++) {
+            let s = q * 4u + lane;
+            if s < ws {
+                let p = param(material.params.y, v * ws + s);
+                w[s] = p.y * wsum + p.x * acc[lane];
+            }
+        }
+    }
+    // Maps of the view's group.
+    var e: array<f32, 96>;
+    let g = ptable[material.misc.x + v];
+    let ms = material.scalars.x;
+    let ml = (ms + 3u) / 4u;
+    for (var q = 0u; q < ml; q++) {
+        let code = fetch_maps((g * ml + q) * nt + texel);
+        for (var lane = 0u; lane < 4u; lane++) {
+            let s = q * 4u + lane;
+            if s < ms {
+                let p = param(material.params.x, g * ms + s);
+                e[s] = p.y + p.x * code[lane];
+            }
+        }
+    }
+    var out = vec3<f32>(0.0);
+    for (var j = 0u; j < k; j++) {
+        for (var c = 0u; c < 3u; c++) {
+            let wi = j * wc + select(0u, c, wc == 3u);
+            let ei = j * mc + select(0u, c, mc == 3u);
+            out[c] += w[wi] * e[ei];
+        }
+    }
+    return out;
+}
+
+// Whether light `l` reaches the world point `p` (normal offset along the
+// geometric normal, then a single depth comparison).
+fn lit(l: u32, p: vec3<f32>, n_geom: vec3<f32>) -> bool {
+    let light = frame.lights[l];
+    if dot(light.direction.xyz, n_geom) <= 0.0 {
+        return false;
+    }
+    let s = light.shadow;
+    let q = shadow_clip(s, p + n_geom * s.half.z);
+    let side = frame.flags.y;
+    let uv = vec2<f32>(0.5 * (q.x + 1.0), 0.5 * (1.0 - q.y)) * f32(side);
+    if any(uv < vec2<f32>(0.0)) || any(uv >= vec2<f32>(f32(side))) {
+        return true;
+    }
+    let depth = textureLoad(shadow_maps, vec2<u32>(uv), l, 0);
+    return q.z - s.half.y / s.forward.w <= depth;
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
+    if any(id.xy >= frame.size.xy) {
+        return;
+    }
+    let tri = textureLoad(vis_triangle, id.xy, 0).x;
+    if tri == 0u {
+        textureStore(output, id.xy, vec4<f32>(0.0));
+        return;
+    }
+    let bary = textureLoad(vis_bary, id.xy, 0).xy;
+    let b = vec3<f32>(1.0 - bary.x - bary.y, bary.x, bary.y);
+    let t = tri - 1u;
+    let i0 = indices[3u * t];
+    let i1 = indices[3u * t + 1u];
+    let i2 = indices[3u * t + 2u];
+    let v0 = vertices[i0];
+    let v1 = vertices[i1];
+    let v2 = vertices[i2];
+    let p = v0.position.xyz * b.x + v1.position.xyz * b.y + v2.position.xyz * b.z;
+    var n_geom = cross(v1.position.xyz - v0.position.xyz, v2.position.xyz - v0.position.xyz);
+    if dot(n_geom, n_geom) > 0.0 {
+        n_geom = normalize(n_geom);
+    } else {
+        n_geom = vec3<f32>(0.0, 0.0, 1.0);
+    }
+    let n = v0.normal.xyz * b.x + v1.normal.xyz * b.y + v2.normal.xyz * b.z;
+    let tg = v0.tangent.xyz * b.x + v1.tangent.xyz * b.y + v2.tangent.xyz * b.z;
+    let frame_l = local_frame(n, vec4<f32>(tg, v0.tangent.w), n_geom);
+    let uv = v0.uv.xy * b.x + v1.uv.xy * b.y + v2.uv.xy * b.z;
+    let texel = texel_of(uv, material.tile.xy, material.grid.xy);
+
+    let cam = frame.camera;
+    var to_eye = -cam.forward.xyz;
+    if cam.half.z < 0.5 {
+        to_eye = normalize(cam.origin.xyz - p);
+    }
+    var wv = to_local(frame_l, to_eye);
+    wv.z = max(wv.z, 1e-3);
+    let views = hemisphere_lookup(normalize(wv), material.grid.z, false);
+    let stride = frame.flags.z;
+    var fcore = vec3<f32>(0.0);
+    for (var c = 0u; c < 4u; c++) {
+        if views.weights[c] != 0.0 {
+            fcore += views.weights[c] * core_at(texel, views.samples[c]);
+        }
+    }
+
+    var rad = vec3<f32>(0.0);
+    if frame.size.z == 0u {
+        for (var l = 0u; l < frame.size.w; l++) {
+            let light = frame.lights[l];
+            var r = vec3<f32>(0.0);
+            let local = to_local(frame_l, light.direction.xyz);
+            if local.z > 0.0 && (frame.flags.x == 0u || lit(l, p, n_geom)) {
+                let ls = hemisphere_lookup(local, material.grid.w, true);
+                for (var c = 0u; c < 4u; c++) {
+                    if views.weights[c] != 0.0 {
+                        r += views.weights[c] * shell_local_at(texel, views.samples[c], ls);
+                    }
+                }
+            }
+            let lc = shading[i0 * stride + l].xyz * b.x + shading[i1 * stride + l].xyz * b.y
+                + shading[i2 * stride + l].xyz * b.z;
+            r += fcore * max(lc, vec3<f32>(0.0));
+            rad += r * light.irradiance.xyz;
+        }
+    } else {
+        let rows = frame.counts.z;
+        let nb = min(material.terms.w, rows);
+        let nt = material.grid.x * material.grid.y;
+        let ss = material.scalars.z;
+        let sl = (ss + 3u) / 4u;
+        for (var c = 0u; c < 4u; c++) {
+            let bv = views.weights[c];
+            if bv == 0.0 {
+                continue;
+            }
+            let v = views.samples[c];
+            var acc = vec3<f32>(0.0);
+            for (var q = 0u; q < sl; q++) {
+                let code = fetch_sh((v * sl + q) * nt + texel);
+                for (var lane = 0u; lane < 4u; lane++) {
+                    let s = q * 4u + lane;
+                    let i = s / 3u;
+                    if s < ss && i < nb {
+                        let ch = s % 3u;
+                        let pr = param(material.params.z, v * ss + s);
+                        let li = shading[i0 * stride + i][ch] * b.x + shading[i1 * stride + i][ch] * b.y
+                            + shading[i2 * stride + i][ch] * b.z;
+                        acc[ch] += (pr.y + pr.x * code[lane]) * li;
+                    }
+                }
+            }
+            rad += bv * acc;
+        }
+        let lc = shading[i0 * stride + rows].xyz * b.x + shading[i1 * stride + rows].xyz * b.y
+            + shading[i2 * stride + rows].xyz * b.z;
+        rad += fcore * max(lc, vec3<f32>(0.0));
+    }
+    textureStore(output, id.xy, vec4<f32>(rad, 1.0));
+}

@@ -1,0 +1,60 @@
+// Per-vertex pass of the SRTF renderer, once per frame: everything that is
+// linear in the lighting and varies only per vertex, so that the per-pixel
+// pass interpolates it barycentrically (`srtf::render::cpu` interpolates the
+// coefficients first and dots after; by linearity it is the same sum).
+//
+// Local mode: for each light, the core radiance's SH dotted with the light
+// direction's SH values, `sum_k c_k Y_k(w_l)` (not yet clamped: the clamp at
+// zero comes after interpolation, as in the CPU renderers).
+// Environment mode: the core term `sum_k c_k L_k` (RGB), and the local-frame
+// light vector `M_T L` (one RGB per local coefficient).
+#import shared/render.wgsl
+
+@group(0) @binding(0) var<uniform> frame: Frame;
+// Per vertex, `counts.x` RGB coefficients of L_c.
+@group(0) @binding(1) var<storage, read> core_sh: array<vec4<f32>>;
+// Per vertex, a `t x t` matrix (row: local, column: object frame), t^2 floats.
+@group(0) @binding(2) var<storage, read> transfer: array<f32>;
+// Local mode: per light `counts.x` SH values (x lane). Environment: the
+// object-frame SH light vector, RGB per coefficient.
+@group(0) @binding(3) var<storage, read> lighting: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> shading: array<vec4<f32>>;
+// x: transfer side t (coefficients per row).
+@group(0) @binding(5) var<uniform> transfer_dims: vec4<u32>;
+
+@compute @workgroup_size(64, 1, 1)
+fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
+    let v = id.x;
+    if v >= frame.flags.w {
+        return;
+    }
+    let nk = frame.counts.x;
+    let stride = frame.flags.z;
+    let base = v * nk;
+    if frame.size.z == 0u {
+        for (var l = 0u; l < frame.size.w; l++) {
+            var acc = vec3<f32>(0.0);
+            for (var k = 0u; k < nk; k++) {
+                acc += core_sh[base + k].xyz * lighting[l * nk + k].x;
+            }
+            shading[v * stride + l] = vec4<f32>(acc, 0.0);
+        }
+        return;
+    }
+    var core = vec3<f32>(0.0);
+    for (var k = 0u; k < frame.counts.y; k++) {
+        core += core_sh[base + k].xyz * lighting[k].xyz;
+    }
+    let t = transfer_dims.x;
+    let rows = frame.counts.z;
+    let cols = frame.counts.w;
+    let m = v * t * t;
+    for (var i = 0u; i < rows; i++) {
+        var acc = vec3<f32>(0.0);
+        for (var j = 0u; j < cols; j++) {
+            acc += transfer[m + i * t + j] * lighting[j].xyz;
+        }
+        shading[v * stride + i] = vec4<f32>(acc, 0.0);
+    }
+    shading[v * stride + rows] = vec4<f32>(core, 0.0);
+}

@@ -1,0 +1,899 @@
+//! The resident GPU renderer (wgpu; runs on the device thread of
+//! [`crate::gpu::Gpu`], inside its jobs).
+//!
+//! # Design
+//! - **Resident assets.** [`Renderer::upload_material`] puts the compressed
+//!   material's packed arrays (exactly the bytes of
+//!   [`Compressed::uploads`], so the reported ratio is what the GPU holds)
+//!   into storage buffers; [`Renderer::upload_object`] puts the mesh, the
+//!   per-vertex `L_c` coefficients and the transfer matrices into others.
+//!   Both stay until their handles drop. A frame uploads only its
+//!   parameters (one uniform, the lights' SH values or the environment's SH
+//!   vector).
+//! - **Passes per frame.** (1) a compute pass per vertex (`vertex.wgsl`)
+//!   dots the vertex's coefficients with the frame's lighting; (2) in local
+//!   mode with shadows, a depth-only pass per light into a shadow-map array
+//!   layer; (3) a visibility pass (`raster.wgsl`) writes the triangle and
+//!   barycentrics per pixel; (4) a compute pass (`resolve.wgsl`) shades each
+//!   covered pixel once (deferred shading; background pixels return at
+//!   once) into an `Rgba32Float` storage texture, which is copied to a
+//!   staging buffer with 256-byte-aligned rows and read back.
+//! - **Why storage buffers, not textures.** Every lookup of the SRTF is an
+//!   explicit bilinear blend over the hemisphere grid's samples (the
+//!   hemisphere map is not a texture's bilinear filter), so no fetch needs
+//!   the sampler; on Mesa's software rasteriser a texture fetch costs many
+//!   times a buffer load. The shader decodes unorm8 / unorm16 / f16 / f32
+//!   codes itself and applies each map's scale and offset.
+//! - Targets (visibility, depth, output, staging) are kept per frame size
+//!   and reused.
+
+use std::sync::Mutex;
+use std::time::Instant;
+
+use bytemuck::{Pod, Zeroable};
+use glam::DVec3;
+use wgpu::util::DeviceExt;
+
+use super::{Counts, FrameParams, MAX_LIGHTS, Mode, RenderError, invalid};
+use crate::compress::{Compressed, Format};
+use crate::gpu::GpuContext;
+use crate::gpu::readback::{FrameFormat, Readback, ReadbackError, padded_bytes_per_row};
+use crate::gpu::shaders;
+use crate::image_io::Image;
+use crate::object::ObjectAsset;
+use crate::sh;
+
+/// Terms times channels the shader's per-pixel arrays hold.
+pub const MAX_SCALARS: usize = 96;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct CameraU {
+    origin: [f32; 4],
+    right: [f32; 4],
+    up: [f32; 4],
+    forward: [f32; 4],
+    half: [f32; 4],
+    depth: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct ShadowViewU {
+    origin: [f32; 4],
+    right: [f32; 4],
+    up: [f32; 4],
+    forward: [f32; 4],
+    half: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct LightU {
+    direction: [f32; 4],
+    irradiance: [f32; 4],
+    shadow: ShadowViewU,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct FrameU {
+    camera: CameraU,
+    size: [u32; 4],
+    flags: [u32; 4],
+    counts: [u32; 4],
+    lights: [LightU; MAX_LIGHTS],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct MaterialU {
+    grid: [u32; 4],
+    terms: [u32; 4],
+    formats: [u32; 4],
+    params: [u32; 4],
+    scalars: [u32; 4],
+    misc: [u32; 4],
+    tile: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct VertexU {
+    position: [f32; 4],
+    normal: [f32; 4],
+    tangent: [f32; 4],
+    uv: [f32; 4],
+}
+
+fn format_code(f: Format) -> u32 {
+    match f {
+        Format::Unorm8 => 0,
+        Format::Unorm16 => 1,
+        Format::F16 => 2,
+        Format::F32 => 3,
+    }
+}
+
+/// A compressed material resident on the GPU.
+#[derive(Debug)]
+pub struct GpuMaterial {
+    bind_group: wgpu::BindGroup,
+    texels: [usize; 2],
+    /// Bytes uploaded (packed arrays and their scale/offset tables).
+    pub bytes: u64,
+    _buffers: Vec<wgpu::Buffer>,
+}
+
+/// An object resident on the GPU.
+#[derive(Debug)]
+pub struct GpuObject {
+    vertices: wgpu::Buffer,
+    indices: wgpu::Buffer,
+    core_sh: wgpu::Buffer,
+    transfer: wgpu::Buffer,
+    transfer_dims: wgpu::Buffer,
+    shading: wgpu::Buffer,
+    stride: usize,
+    vertex_count: usize,
+    triangle_count: usize,
+    core_bands: usize,
+    transfer_bands: usize,
+    centre: DVec3,
+    radius: f64,
+    /// Bytes uploaded (mesh, coefficients, matrices, the per-vertex shading buffer).
+    pub bytes: u64,
+}
+
+impl GpuMaterial {
+    /// Texels of the material's tile.
+    pub fn texels(&self) -> [usize; 2] {
+        self.texels
+    }
+}
+
+impl GpuObject {
+    /// Vertex count.
+    pub fn vertices(&self) -> usize {
+        self.vertex_count
+    }
+}
+
+/// Wall times of one frame, ms.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct FrameTimes {
+    /// Recording and submitting the passes, and the GPU running them.
+    pub render_ms: f64,
+    /// Mapping the staging buffer and converting it to an image.
+    pub readback_ms: f64,
+}
+
+/// A frame from the GPU.
+#[derive(Clone, Debug)]
+pub struct GpuFrame {
+    /// Linear radiance (row 0 at the top).
+    pub image: Image,
+    /// Per pixel, the triangle seen plus one (0: background), when asked for.
+    pub triangle: Option<Vec<u32>>,
+    /// Wall times.
+    pub times: FrameTimes,
+}
+
+struct Targets {
+    width: u32,
+    height: u32,
+    triangle: wgpu::Texture,
+    bary: wgpu::Texture,
+    depth: wgpu::Texture,
+    output: wgpu::Texture,
+    readback: Readback,
+    triangle_readback: wgpu::Buffer,
+}
+
+struct ShadowMaps {
+    side: u32,
+    layers: u32,
+    texture: wgpu::Texture,
+}
+
+/// The pipelines, built once per device; frames of any size and object.
+pub struct Renderer {
+    raster: wgpu::RenderPipeline,
+    shadow: wgpu::RenderPipeline,
+    vertex: wgpu::ComputePipeline,
+    resolve: wgpu::ComputePipeline,
+    raster_layout: wgpu::BindGroupLayout,
+    shadow_layout: wgpu::BindGroupLayout,
+    vertex_layout: wgpu::BindGroupLayout,
+    resolve_layout: wgpu::BindGroupLayout,
+    material_layout: wgpu::BindGroupLayout,
+    targets: Mutex<Option<Targets>>,
+    shadow_maps: Mutex<Option<ShadowMaps>>,
+}
+
+impl std::fmt::Debug for Renderer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Renderer").finish_non_exhaustive()
+    }
+}
+
+fn storage(binding: u32, visibility: wgpu::ShaderStages, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn uniform(binding: u32, visibility: wgpu::ShaderStages) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn texture(
+    binding: u32,
+    sample_type: wgpu::TextureSampleType,
+    dim: wgpu::TextureViewDimension,
+) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Texture { sample_type, view_dimension: dim, multisampled: false },
+        count: None,
+    }
+}
+
+fn entries<'a>(resources: &[wgpu::BindingResource<'a>]) -> Vec<wgpu::BindGroupEntry<'a>> {
+    resources.iter().enumerate().map(|(i, r)| wgpu::BindGroupEntry { binding: i as u32, resource: r.clone() }).collect()
+}
+
+/// A storage buffer holding `bytes` (at least 16 bytes: a binding may not be empty).
+fn storage_buffer(device: &wgpu::Device, label: &str, bytes: &[u8], extra: wgpu::BufferUsages) -> wgpu::Buffer {
+    let mut data = bytes.to_vec();
+    data.resize(data.len().max(16).next_multiple_of(4), 0);
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: &data,
+        usage: wgpu::BufferUsages::STORAGE | extra,
+    })
+}
+
+const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
+const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
+const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+
+impl Renderer {
+    /// Compiles the shaders and builds the pipelines.
+    pub fn new(device: &wgpu::Device) -> Result<Renderer, RenderError> {
+        use wgpu::ShaderStages as S;
+        let layout = |label: &str, e: &[wgpu::BindGroupLayoutEntry]| {
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: e })
+        };
+        let raster_layout =
+            layout("srtf raster", &[uniform(0, S::VERTEX), storage(1, S::VERTEX, true), storage(2, S::VERTEX, true)]);
+        let shadow_layout = layout("srtf shadow pass", &[uniform(0, S::VERTEX)]);
+        let vertex_layout = layout(
+            "srtf vertex pass",
+            &[
+                uniform(0, S::COMPUTE),
+                storage(1, S::COMPUTE, true),
+                storage(2, S::COMPUTE, true),
+                storage(3, S::COMPUTE, true),
+                storage(4, S::COMPUTE, false),
+                uniform(5, S::COMPUTE),
+            ],
+        );
+        let resolve_layout = layout(
+            "srtf resolve",
+            &[
+                uniform(0, S::COMPUTE),
+                storage(1, S::COMPUTE, true),
+                storage(2, S::COMPUTE, true),
+                storage(3, S::COMPUTE, true),
+                texture(4, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
+                texture(5, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
+                texture(6, wgpu::TextureSampleType::Depth, wgpu::TextureViewDimension::D2Array),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 7,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: wgpu::TextureFormat::Rgba32Float,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                    },
+                    count: None,
+                },
+            ],
+        );
+        let material_layout = layout(
+            "srtf material",
+            &[
+                uniform(0, S::COMPUTE),
+                storage(1, S::COMPUTE, true),
+                storage(2, S::COMPUTE, true),
+                storage(3, S::COMPUTE, true),
+                storage(4, S::COMPUTE, true),
+                storage(5, S::COMPUTE, true),
+            ],
+        );
+        let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
+            let groups: Vec<Option<&wgpu::BindGroupLayout>> = groups.iter().map(|g| Some(*g)).collect();
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(label),
+                bind_group_layouts: &groups,
+                immediate_size: 0,
+            })
+        };
+        let raster_module = shaders::module(device, "render/raster.wgsl")?;
+        let depth_state = |format| wgpu::DepthStencilState {
+            format,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: wgpu::StencilState::default(),
+            bias: wgpu::DepthBiasState::default(),
+        };
+        let raster = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("srtf visibility"),
+            layout: Some(&pipeline_layout("srtf visibility", &[&raster_layout])),
+            vertex: wgpu::VertexState {
+                module: &raster_module,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: Some(depth_state(DEPTH)),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &raster_module,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[
+                    Some(wgpu::ColorTargetState {
+                        format: VIS_TRIANGLE,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                    Some(wgpu::ColorTargetState { format: VIS_BARY, blend: None, write_mask: wgpu::ColorWrites::ALL }),
+                ],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let shadow = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("srtf shadow map"),
+            layout: Some(&pipeline_layout("srtf shadow map", &[&raster_layout, &shadow_layout])),
+            vertex: wgpu::VertexState {
+                module: &raster_module,
+                entry_point: Some("vs_shadow"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: Some(depth_state(DEPTH)),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: None,
+            multiview_mask: None,
+            cache: None,
+        });
+        let compute = |file: &str, label: &str, groups: &[&wgpu::BindGroupLayout]| -> Result<_, RenderError> {
+            let module = shaders::module(device, file)?;
+            Ok(device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(label),
+                layout: Some(&pipeline_layout(label, groups)),
+                module: &module,
+                entry_point: Some("cs_main"),
+                compilation_options: Default::default(),
+                cache: None,
+            }))
+        };
+        let vertex = compute("render/vertex.wgsl", "srtf vertex pass", &[&vertex_layout])?;
+        let resolve = compute("render/resolve.wgsl", "srtf resolve", &[&resolve_layout, &material_layout])?;
+        Ok(Renderer {
+            raster,
+            shadow,
+            vertex,
+            resolve,
+            raster_layout,
+            shadow_layout,
+            vertex_layout,
+            resolve_layout,
+            material_layout,
+            targets: Mutex::new(None),
+            shadow_maps: Mutex::new(None),
+        })
+    }
+
+    /// Uploads a compressed material; it stays resident while the handle lives.
+    pub fn upload_material(&self, ctx: &GpuContext, m: &Compressed) -> Result<GpuMaterial, RenderError> {
+        let device = &ctx.device;
+        let (mc, wc) = crate::compress::local::channel_counts(m.channels);
+        if m.k * mc.max(wc) > MAX_SCALARS {
+            return Err(invalid(
+                "material.k",
+                format!("{} terms x {} channels exceed the renderer's {MAX_SCALARS}", m.k, mc.max(wc)),
+            ));
+        }
+        if m.maps.shape.len() != m.texel_count() || m.weights.shape.len() != m.light_n * m.light_n {
+            return Err(invalid("material", "array shapes do not match the material's grid"));
+        }
+        // Scale/offset pairs of the four arrays, then the view-group table.
+        let arrays = [&m.maps, &m.weights, &m.sh, &m.core];
+        let mut meta: Vec<u32> = Vec::new();
+        let mut param_base = [0u32; 4];
+        for (i, a) in arrays.iter().enumerate() {
+            param_base[i] = meta.len() as u32;
+            meta.extend(a.params().iter().map(|x| x.to_bits()));
+        }
+        let groups_base = meta.len() as u32;
+        meta.extend((0..m.view_n * m.view_n).map(|v| m.group_of(v) as u32));
+        let uniform = MaterialU {
+            grid: [m.texels[0] as u32, m.texels[1] as u32, m.view_n as u32, m.light_n as u32],
+            terms: [m.k as u32, mc as u32, wc as u32, (m.bands * m.bands) as u32],
+            formats: arrays.map(|a| format_code(a.format)),
+            params: param_base,
+            scalars: arrays.map(|a| a.shape.scalars as u32),
+            misc: [groups_base, 0, 0, 0],
+            tile: [m.tile_mm[0] as f32, m.tile_mm[1] as f32, 0.0, 0.0],
+        };
+        let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf material"),
+            contents: bytemuck::bytes_of(&uniform),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let none = wgpu::BufferUsages::empty();
+        let bufs: Vec<wgpu::Buffer> = ["shell maps", "shell weights", "shell sh", "core"]
+            .iter()
+            .zip(arrays)
+            .map(|(label, a)| storage_buffer(device, label, &a.texels, none))
+            .collect();
+        let meta_buf = storage_buffer(device, "material params", bytemuck::cast_slice(&meta), none);
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("srtf material"),
+            layout: &self.material_layout,
+            entries: &entries(&[
+                ubuf.as_entire_binding(),
+                bufs[0].as_entire_binding(),
+                bufs[1].as_entire_binding(),
+                bufs[2].as_entire_binding(),
+                bufs[3].as_entire_binding(),
+                meta_buf.as_entire_binding(),
+            ]),
+        });
+        let bytes = arrays.iter().map(|a| a.bytes() as u64).sum();
+        let mut buffers = bufs;
+        buffers.push(ubuf);
+        buffers.push(meta_buf);
+        Ok(GpuMaterial { bind_group, texels: m.texels, bytes, _buffers: buffers })
+    }
+
+    /// Uploads an object; it stays resident while the handle lives.
+    pub fn upload_object(&self, ctx: &GpuContext, o: &ObjectAsset) -> Result<GpuObject, RenderError> {
+        let device = &ctx.device;
+        let mesh = &o.mesh;
+        let nv = mesh.positions.len();
+        let (cb, tb) = (o.core_bands(), o.transfer_bands());
+        if o.core_radiance.len() != nv * cb * cb * 3 || o.transfer.len() != nv * (tb * tb).pow(2) {
+            return Err(invalid("object", "per-vertex arrays do not match the vertex count"));
+        }
+        let vertices: Vec<VertexU> = (0..nv)
+            .map(|i| {
+                let (p, n, t, uv) = (mesh.positions[i], mesh.normals[i], mesh.tangents[i], mesh.uv_mm[i]);
+                VertexU {
+                    position: [p.x, p.y, p.z, 1.0],
+                    normal: [n.x, n.y, n.z, 0.0],
+                    tangent: t.to_array(),
+                    uv: [uv.x, uv.y, 0.0, 0.0],
+                }
+            })
+            .collect();
+        // Non-indexed draws read the corners through this list.
+        let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
+        let nk = cb * cb;
+        let core: Vec<[f32; 4]> = (0..nv * nk)
+            .map(|i| {
+                let c = &o.core_radiance[i * 3..i * 3 + 3];
+                [c[0], c[1], c[2], 0.0]
+            })
+            .collect();
+        let none = wgpu::BufferUsages::empty();
+        let vb = storage_buffer(device, "srtf vertices", bytemuck::cast_slice(&vertices), none);
+        let ib = storage_buffer(device, "srtf indices", bytemuck::cast_slice(&indices), none);
+        let cb_buf = storage_buffer(device, "srtf core sh", bytemuck::cast_slice(&core), none);
+        let tr = storage_buffer(device, "srtf transfer", bytemuck::cast_slice(&o.transfer), none);
+        let dims = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf transfer dims"),
+            contents: bytemuck::bytes_of(&[(tb * tb) as u32, 0, 0, 0]),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let stride = MAX_LIGHTS.max(tb * tb + 1);
+        let shading = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("srtf per-vertex shading"),
+            size: (nv.max(1) * stride * 16) as u64,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let (centre, radius) = super::bounds(mesh);
+        let bytes = [vb.size(), ib.size(), cb_buf.size(), tr.size(), shading.size()].iter().sum();
+        Ok(GpuObject {
+            vertices: vb,
+            indices: ib,
+            core_sh: cb_buf,
+            transfer: tr,
+            transfer_dims: dims,
+            shading,
+            stride,
+            vertex_count: nv,
+            triangle_count: mesh.triangles.len(),
+            core_bands: cb,
+            transfer_bands: tb,
+            centre,
+            radius,
+            bytes,
+        })
+    }
+
+    fn targets(
+        &self,
+        device: &wgpu::Device,
+        width: u32,
+        height: u32,
+    ) -> Result<std::sync::MutexGuard<'_, Option<Targets>>, RenderError> {
+        let mut guard = self.targets.lock().unwrap_or_else(|e| e.into_inner());
+        if guard.as_ref().is_some_and(|t| t.width == width && t.height == height) {
+            return Ok(guard);
+        }
+        let tex = |label: &str, format, usage| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size: wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
+        };
+        use wgpu::TextureUsages as U;
+        let triangle =
+            tex("srtf visibility triangle", VIS_TRIANGLE, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING | U::COPY_SRC);
+        let bary = tex("srtf visibility barycentrics", VIS_BARY, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING);
+        let depth = tex("srtf depth", DEPTH, U::RENDER_ATTACHMENT);
+        let output = tex("srtf frame", wgpu::TextureFormat::Rgba32Float, U::STORAGE_BINDING | U::COPY_SRC);
+        let readback = Readback::new(device, width, height, FrameFormat::Rgba32Float)?;
+        let triangle_readback = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("srtf triangle readback"),
+            size: u64::from(padded_bytes_per_row(width, 4)) * u64::from(height),
+            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+            mapped_at_creation: false,
+        });
+        *guard = Some(Targets { width, height, triangle, bary, depth, output, readback, triangle_readback });
+        Ok(guard)
+    }
+
+    fn shadow_maps(
+        &self,
+        device: &wgpu::Device,
+        side: u32,
+        layers: u32,
+    ) -> std::sync::MutexGuard<'_, Option<ShadowMaps>> {
+        let mut guard = self.shadow_maps.lock().unwrap_or_else(|e| e.into_inner());
+        if guard.as_ref().is_some_and(|s| s.side == side && s.layers == layers) {
+            return guard;
+        }
+        let texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("srtf shadow maps"),
+            size: wgpu::Extent3d { width: side, height: side, depth_or_array_layers: layers },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: DEPTH,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        });
+        *guard = Some(ShadowMaps { side, layers, texture });
+        guard
+    }
+
+    /// Renders one frame of `object` made of `material`. With `triangles`
+    /// the visibility buffer's triangle ids come back too (for tests).
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        material: &GpuMaterial,
+        object: &GpuObject,
+        params: &FrameParams,
+        triangles: bool,
+    ) -> Result<GpuFrame, RenderError> {
+        let started = Instant::now();
+        let device = &ctx.device;
+        let (centre, radius) = (object.centre, object.radius);
+        let rays = params.check_with_bounds(centre, radius)?;
+        let (w, h) = (params.width, params.height);
+        let counts = Counts::new(object.core_bands, object.transfer_bands, params.environment.as_ref());
+        let [right, up, forward] = rays.basis();
+        let origin = rays.origin();
+        let half = rays.half_extent();
+        let v4 = |v: DVec3, w: f32| [v.x as f32, v.y as f32, v.z as f32, w];
+        // Depth range along forward covering the bounding sphere.
+        let dist = (centre - origin).dot(forward);
+        let (near, far) = if rays.is_orthographic() {
+            ((dist - radius * 1.01).max(0.0) - 1.0, dist + radius * 1.01 + 1.0)
+        } else {
+            ((dist - radius * 1.01).max(radius * 1e-4).max(1e-4), (dist + radius * 1.01).max(radius * 1e-3))
+        };
+        let camera = CameraU {
+            origin: v4(origin, 1.0),
+            right: v4(right, 0.0),
+            up: v4(up, 0.0),
+            forward: v4(forward, 0.0),
+            half: [half[0] as f32, half[1] as f32, if rays.is_orthographic() { 1.0 } else { 0.0 }, 0.0],
+            depth: [near as f32, far as f32, 0.0, 0.0],
+        };
+        let local = params.mode == Mode::Local;
+        let shadows = local && params.shadows;
+        let side = if shadows { params.shadow_map } else { 1 };
+        let mut lights = [LightU::default(); MAX_LIGHTS];
+        let mut lighting: Vec<[f32; 4]> = Vec::new();
+        if local {
+            for (n, l) in params.lights.iter().enumerate() {
+                let d = l.direction.normalize();
+                let fwd = -d;
+                let r = fwd.any_orthonormal_vector();
+                let u = r.cross(fwd);
+                let ext = radius * 1.02 + 1e-3;
+                let texel = 2.0 * ext / side as f64;
+                lights[n] = LightU {
+                    direction: v4(d, 0.0),
+                    irradiance: [l.irradiance[0], l.irradiance[1], l.irradiance[2], 0.0],
+                    shadow: ShadowViewU {
+                        origin: v4(centre - fwd * ext, 1.0),
+                        right: v4(r, 0.0),
+                        up: v4(u, 0.0),
+                        forward: v4(fwd, (2.0 * ext) as f32),
+                        half: [ext as f32, (1.5 * texel) as f32, (1.5 * texel) as f32, 0.0],
+                    },
+                };
+                let y = sh::eval_vec(object.core_bands, d).map_err(|e| invalid("lights", e.to_string()))?;
+                lighting.extend(y.iter().map(|&v| [v as f32, 0.0, 0.0, 0.0]));
+            }
+        } else {
+            let env = params.environment.as_ref().expect("checked");
+            let n = env.coeffs.iter().map(Vec::len).min().unwrap_or(0);
+            lighting.extend(
+                (0..n).map(|i| [env.coeffs[0][i] as f32, env.coeffs[1][i] as f32, env.coeffs[2][i] as f32, 0.0]),
+            );
+        }
+        let counts_u = if local {
+            [counts.core as u32, 0, 0, 0]
+        } else {
+            let n = lighting.len();
+            [counts.core as u32, counts.core_env.min(n) as u32, counts.rows as u32, counts.cols.min(n) as u32]
+        };
+        let frame = FrameU {
+            camera,
+            size: [w, h, if local { 0 } else { 1 }, if local { params.lights.len() as u32 } else { 0 }],
+            flags: [shadows as u32, side, object.stride as u32, object.vertex_count as u32],
+            counts: counts_u,
+            lights,
+        };
+        let frame_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf frame"),
+            contents: bytemuck::bytes_of(&frame),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let lighting_buf =
+            storage_buffer(device, "srtf lighting", bytemuck::cast_slice(&lighting), wgpu::BufferUsages::empty());
+        let targets_guard = self.targets(device, w, h)?;
+        let targets = targets_guard.as_ref().expect("just created");
+        let layers = if shadows { params.lights.len() as u32 } else { 1 };
+        let shadow_guard = self.shadow_maps(device, side, layers);
+        let shadow_maps = shadow_guard.as_ref().expect("just created");
+
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("srtf frame") });
+        // (1) per-vertex terms.
+        let vertex_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("srtf vertex pass"),
+            layout: &self.vertex_layout,
+            entries: &entries(&[
+                frame_buf.as_entire_binding(),
+                object.core_sh.as_entire_binding(),
+                object.transfer.as_entire_binding(),
+                lighting_buf.as_entire_binding(),
+                object.shading.as_entire_binding(),
+                object.transfer_dims.as_entire_binding(),
+            ]),
+        });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("srtf vertex pass"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.vertex);
+            pass.set_bind_group(0, &vertex_bg, &[]);
+            pass.dispatch_workgroups((object.vertex_count as u32).div_ceil(64).max(1), 1, 1);
+        }
+        let raster_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("srtf raster"),
+            layout: &self.raster_layout,
+            entries: &entries(&[
+                frame_buf.as_entire_binding(),
+                object.vertices.as_entire_binding(),
+                object.indices.as_entire_binding(),
+            ]),
+        });
+        let draw = (object.triangle_count * 3) as u32;
+        // (2) shadow maps.
+        for l in 0..layers {
+            let view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
+                dimension: Some(wgpu::TextureViewDimension::D2),
+                base_array_layer: l,
+                array_layer_count: Some(1),
+                ..Default::default()
+            });
+            let pass_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("srtf shadow pass"),
+                contents: bytemuck::bytes_of(&[l, 0u32, 0, 0]),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+            let pass_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("srtf shadow pass"),
+                layout: &self.shadow_layout,
+                entries: &entries(&[pass_buf.as_entire_binding()]),
+            });
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("srtf shadow map"),
+                color_attachments: &[],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &view,
+                    depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Store }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            if shadows {
+                pass.set_pipeline(&self.shadow);
+                pass.set_bind_group(0, &raster_bg, &[]);
+                pass.set_bind_group(1, &pass_bg, &[]);
+                pass.draw(0..draw, 0..1);
+            }
+        }
+        // (3) visibility.
+        {
+            let tri_view = targets.triangle.create_view(&Default::default());
+            let bary_view = targets.bary.create_view(&Default::default());
+            let depth_view = targets.depth.create_view(&Default::default());
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("srtf visibility"),
+                color_attachments: &[
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: &tri_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }),
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: &bary_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }),
+                ],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &depth_view,
+                    depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.raster);
+            pass.set_bind_group(0, &raster_bg, &[]);
+            pass.draw(0..draw, 0..1);
+        }
+        // (4) shading.
+        {
+            let tri_view = targets.triangle.create_view(&Default::default());
+            let bary_view = targets.bary.create_view(&Default::default());
+            let shadow_view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
+                dimension: Some(wgpu::TextureViewDimension::D2Array),
+                ..Default::default()
+            });
+            let out_view = targets.output.create_view(&Default::default());
+            let resolve_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("srtf resolve"),
+                layout: &self.resolve_layout,
+                entries: &entries(&[
+                    frame_buf.as_entire_binding(),
+                    object.vertices.as_entire_binding(),
+                    object.indices.as_entire_binding(),
+                    object.shading.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&tri_view),
+                    wgpu::BindingResource::TextureView(&bary_view),
+                    wgpu::BindingResource::TextureView(&shadow_view),
+                    wgpu::BindingResource::TextureView(&out_view),
+                ]),
+            });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("srtf resolve"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.resolve);
+            pass.set_bind_group(0, &resolve_bg, &[]);
+            pass.set_bind_group(1, &material.bind_group, &[]);
+            pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
+        }
+        targets.readback.encode_copy(&mut encoder, &targets.output)?;
+        let tri_row = padded_bytes_per_row(w, 4);
+        if triangles {
+            encoder.copy_texture_to_buffer(
+                targets.triangle.as_image_copy(),
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &targets.triangle_readback,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(tri_row),
+                        rows_per_image: Some(h),
+                    },
+                },
+                wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
+            );
+        }
+        ctx.queue.submit([encoder.finish()]);
+        device.poll(wgpu::PollType::wait_indefinitely()).map_err(ReadbackError::from)?;
+        let rendered = Instant::now();
+        let image = targets.readback.finish(device)?;
+        let triangle = if triangles {
+            let slice = targets.triangle_readback.slice(..);
+            let (tx, rx) = std::sync::mpsc::sync_channel(1);
+            slice.map_async(wgpu::MapMode::Read, move |r| drop(tx.send(r)));
+            device.poll(wgpu::PollType::wait_indefinitely()).map_err(ReadbackError::from)?;
+            rx.recv().unwrap_or(Err(wgpu::BufferAsyncError)).map_err(ReadbackError::from)?;
+            let ids = {
+                let view = slice.get_mapped_range().map_err(|_| ReadbackError::from(wgpu::BufferAsyncError))?;
+                let mut ids = Vec::with_capacity((w * h) as usize);
+                for row in 0..h as usize {
+                    let r = &view[row * tri_row as usize..row * tri_row as usize + 4 * w as usize];
+                    ids.extend(r.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
+                }
+                ids
+            };
+            targets.triangle_readback.unmap();
+            Some(ids)
+        } else {
+            None
+        };
+        let done = Instant::now();
+        Ok(GpuFrame {
+            image,
+            triangle,
+            times: FrameTimes {
+                render_ms: (rendered - started).as_secs_f64() * 1e3,
+                readback_ms: (done - rendered).as_secs_f64() * 1e3,
+            },
+        })
+    }
+}

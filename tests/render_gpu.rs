@@ -1,0 +1,256 @@
+//! The resident GPU renderer against its CPU twin (`srtf::render::cpu`):
+//! the same compressed formulas, pixel by pixel, in both lighting modes,
+//! every array format, orthographic and perspective cameras, and the shadow
+//! map against shadow rays.
+//!
+//! Pixels are compared where both renderers see the same triangle (the
+//! silhouette's pixels can differ in which triangle a pixel centre falls
+//! on) and the texel under the point is not ambiguous (within 1e-3 texel
+//! of a texel edge, f32 and f64 may pick different texels). The tolerance,
+//! relative RMS <= 1e-3, is the issue's; what is measured is ~1e-6 (f32
+//! arithmetic against f64).
+
+use std::sync::OnceLock;
+use std::sync::atomic::AtomicBool;
+
+use glam::DVec3;
+use srtf::compress::{Compressed, Format, Options, Quant, compress};
+use srtf::envmap::{EnvSettings, EnvSh, project};
+use srtf::gpu::{Gpu, GpuOptions};
+use srtf::image_io::Image;
+use srtf::mesh::builtin::torus;
+use srtf::object::{ObjectAsset, ObjectSettings};
+use srtf::reference::DirectionalLight;
+use srtf::reference::mesh::MeshCamera;
+use srtf::render::gpu::Renderer;
+use srtf::render::{FrameParams, Mode, cpu, framing_camera};
+use srtf::scene::HomogeneousCore;
+use srtf::transport::material::Tables;
+use srtf::transport::{Precompute, Settings};
+use srtf::volume::presets::{PresetSpec, build};
+
+/// A small jade material: 8 x 8 texels, 8 x 8 directions, low photon count
+/// (noise does not matter here: both renderers see the same tables).
+fn tables() -> &'static Tables {
+    static T: OnceLock<Tables> = OnceLock::new();
+    T.get_or_init(|| {
+        let vol = build(&PresetSpec::Jade { seed: 5, dims: Some([16, 16, 8]), voxel_size_mm: Some(0.1) }).unwrap();
+        let s = Settings {
+            texels: [8, 8],
+            view_n: 8,
+            light_n: 8,
+            photons: 100,
+            light_group: 64,
+            batches: 4,
+            direct_samples: 1,
+            seed: 3,
+            max_order: 0,
+        };
+        Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+    })
+}
+
+fn object() -> &'static ObjectAsset {
+    static O: OnceLock<ObjectAsset> = OnceLock::new();
+    O.get_or_init(|| {
+        let (mesh, _) = torus(6.0, 2.5, 64, 32).unwrap();
+        let core = HomogeneousCore::measured("marble", 0.0).unwrap();
+        ObjectAsset::precompute(
+            mesh,
+            tables(),
+            "jade-test",
+            &core,
+            &ObjectSettings::default(),
+            &|_| {},
+            &AtomicBool::new(false),
+        )
+        .unwrap()
+    })
+}
+
+fn compressed(quant: Quant) -> Compressed {
+    compress(tables(), None, &Options { quant, ..Options::default() }).unwrap()
+}
+
+fn sun() -> DirectionalLight {
+    DirectionalLight { direction: DVec3::new(0.4, 1.0, 0.5), irradiance: [1.0, 0.9, 0.8] }
+}
+
+/// A sky: a bright warm patch and a blue gradient, equirectangular.
+fn environment() -> EnvSh {
+    let (w, h) = (64, 32);
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let theta = std::f64::consts::PI * (y as f64 + 0.5) / h as f64;
+            let phi = 2.0 * std::f64::consts::PI * (x as f64 + 0.5) / w as f64;
+            let up = theta.cos();
+            let patch = if (theta - 0.6).abs() < 0.3 && (phi - 1.0).abs() < 0.4 { 6.0 } else { 0.0 };
+            data.push([
+                (0.3 + 0.2 * up + patch) as f32,
+                (0.4 + 0.3 * up + 0.8 * patch) as f32,
+                (0.6 + 0.5 * up) as f32,
+            ]);
+        }
+    }
+    project(&Image { width: w, height: h, data }, &EnvSettings::default()).unwrap()
+}
+
+fn gpu() -> Option<Gpu> {
+    Gpu::start_for_test("render_gpu", &GpuOptions::default())
+}
+
+struct Compared {
+    rel_rms: f64,
+    pixels: usize,
+    mismatched: usize,
+    covered: usize,
+    mean: f64,
+    cpu: Image,
+}
+
+/// Renders on both and compares over the pixels both see alike.
+fn compare(gpu: &Gpu, material: Compressed, params: FrameParams) -> Compared {
+    let obj = object();
+    let cpu = cpu::render(obj, &material, &params).unwrap();
+    let p2 = params.clone();
+    let frame = gpu
+        .run(move |ctx| {
+            let r = Renderer::new(&ctx.device).unwrap();
+            let m = r.upload_material(ctx, &material).unwrap();
+            let o = r.upload_object(ctx, object()).unwrap();
+            r.render(ctx, &m, &o, &p2, true).unwrap()
+        })
+        .unwrap();
+    let tri = frame.triangle.unwrap();
+    let (mut num, mut den, mut pixels, mut mismatched, mut covered, mut sum) = (0.0, 0.0, 0, 0, 0, 0.0);
+    for p in 0..tri.len() {
+        if tri[p] != 0 || cpu.triangle[p] != 0 {
+            covered += 1;
+        }
+        if tri[p] != cpu.triangle[p] {
+            mismatched += 1;
+            continue;
+        }
+        if tri[p] == 0 {
+            // Background: both must be exactly zero.
+            assert_eq!(frame.image.data[p], [0.0; 3], "GPU background pixel {p} is not zero");
+            continue;
+        }
+        if cpu.ambiguous[p] {
+            continue;
+        }
+        pixels += 1;
+        for c in 0..3 {
+            let (a, b) = (frame.image.data[p][c] as f64, cpu.image.data[p][c] as f64);
+            assert!(a.is_finite(), "GPU pixel {p} is not finite");
+            num += (a - b).powi(2);
+            den += b * b;
+            sum += b;
+        }
+    }
+    Compared {
+        rel_rms: (num / den).sqrt(),
+        pixels,
+        mismatched,
+        covered,
+        mean: sum / (3 * pixels.max(1)) as f64,
+        cpu: cpu.image,
+    }
+}
+
+fn check(name: &str, c: &Compared) {
+    eprintln!(
+        "{name}: rel RMS {:.3e} over {} pixels (mean {:.4}); {} of {} covered pixels see another triangle",
+        c.rel_rms, c.pixels, c.mean, c.mismatched, c.covered
+    );
+    assert!(c.pixels > 2000, "{name}: too few pixels compared ({})", c.pixels);
+    assert!(c.mean > 1e-3, "{name}: the frame is (nearly) black: mean {}", c.mean);
+    assert!(c.rel_rms <= 1e-3, "{name}: GPU vs CPU relative RMS {} > 1e-3", c.rel_rms);
+    assert!((c.mismatched as f64) < 0.01 * c.covered as f64, "{name}: {} silhouette mismatches", c.mismatched);
+}
+
+fn camera() -> MeshCamera {
+    framing_camera(&object().mesh, DVec3::new(0.2, 1.0, 0.7), DVec3::Y)
+}
+
+#[test]
+fn local_mode_matches_the_cpu_in_every_format() {
+    let Some(gpu) = gpu() else { return };
+    for quant in [
+        Quant::Auto { tolerance: 0.005 },
+        Quant::Fixed(Format::Unorm8),
+        Quant::Fixed(Format::Unorm16),
+        Quant::Fixed(Format::F16),
+        Quant::Fixed(Format::F32),
+    ] {
+        let mut params = FrameParams::local(camera(), 160, 120, sun());
+        params.shadows = false;
+        params.lights.push(DirectionalLight { direction: DVec3::new(-0.8, 0.3, -0.2), irradiance: [0.2, 0.3, 0.5] });
+        let c = compare(&gpu, compressed(quant), params);
+        check(&format!("local {quant:?}"), &c);
+    }
+}
+
+#[test]
+fn environment_mode_matches_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let mut params = FrameParams::local(camera(), 160, 120, sun());
+    params.mode = Mode::Environment;
+    params.lights.clear();
+    params.environment = Some(environment());
+    let c = compare(&gpu, compressed(Quant::Auto { tolerance: 0.005 }), params);
+    check("environment", &c);
+}
+
+#[test]
+fn perspective_camera_matches_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let camera = MeshCamera::Perspective {
+        position: DVec3::new(4.0, 14.0, 18.0),
+        look_at: DVec3::new(0.0, 0.0, 0.0),
+        up: DVec3::Y,
+        fov_y_deg: 40.0,
+    };
+    let mut params = FrameParams::local(camera, 128, 128, sun());
+    params.shadows = false;
+    let c = compare(&gpu, compressed(Quant::Fixed(Format::F16)), params);
+    check("perspective", &c);
+}
+
+/// The shadow map against shadow rays: a low light makes the torus shadow
+/// itself. Pixels whose visibility differs sit along the shadow's edge
+/// (the map's texels, the offsets); they must be few.
+#[test]
+fn shadow_map_agrees_with_shadow_rays() {
+    let Some(gpu) = gpu() else { return };
+    let light = DirectionalLight { direction: DVec3::new(1.0, 0.2, 0.1), irradiance: [1.0; 3] };
+    let mut params = FrameParams::local(camera(), 160, 120, light);
+    params.shadows = true;
+    params.shadow_map = 1024;
+    let material = compressed(Quant::Fixed(Format::F32));
+    let shadowed = compare(&gpu, material.clone(), params.clone());
+    params.shadows = false;
+    let unshadowed = compare(&gpu, material, params);
+    // How much the shadows change the frame (CPU, shadow rays)...
+    let (mut num, mut den) = (0.0, 0.0);
+    for (a, b) in shadowed.cpu.data.iter().zip(&unshadowed.cpu.data) {
+        for c in 0..3 {
+            num += (a[c] as f64 - b[c] as f64).powi(2);
+            den += (b[c] as f64).powi(2);
+        }
+    }
+    let effect = (num / den).sqrt();
+    eprintln!(
+        "shadows: GPU shadow map vs CPU shadow rays rel RMS {:.3e}; the shadows themselves change the frame by {:.3e}",
+        shadowed.rel_rms, effect
+    );
+    assert!(effect > 0.05, "the light casts too little shadow to test: {effect}");
+    // ...and the shadow map must agree with the rays: disagreement only along
+    // the shadow's edges, a small part of the shadows' own effect.
+    assert!(
+        shadowed.rel_rms < 0.25 * effect,
+        "shadow map vs shadow rays: {} against an effect of {effect}",
+        shadowed.rel_rms
+    );
+}
