@@ -148,7 +148,9 @@ pub fn render_with(
     progress: &(dyn Fn(f64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<RenderOutput, ReferenceError> {
-    let ObjectSpec::Slab {} = scene.object;
+    let ObjectSpec::Slab {} = scene.object else {
+        return Err(invalid("object", "the slab reference renders {\"type\": \"slab\"} only"));
+    };
     let volume = scene.build_volume()?;
     let mut lights = Vec::new();
     let mut below = match scene.core_medium()? {
@@ -166,7 +168,9 @@ pub fn render_with(
             LightSpec::DiffuseBelow { radiance } => below = Below::DiffuseSource { radiance: *radiance },
         }
     }
-    let CameraSpec::Orthographic { direction } = scene.camera;
+    let CameraSpec::Orthographic { direction, .. } = scene.camera else {
+        return Err(invalid("camera", "the slab reference takes an orthographic camera"));
+    };
     let w_v = world_to_slab(DVec3::from_array(direction));
     let (w, h) = scene.image_size(&volume);
     render_slab(&volume, &below, &lights, w_v, w, h, &scene.render, progress, cancel)

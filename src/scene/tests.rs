@@ -1,5 +1,7 @@
 //! Tests of the scene document, its examples and its schema.
 
+use std::collections::BTreeSet;
+
 use super::*;
 use serde_json::{Value, json};
 
@@ -28,19 +30,52 @@ fn err_of(v: &Value) -> String {
 }
 
 /// A small validator for the subset of JSON Schema 2020-12 that
-/// `scene.schema.json` uses (type, const, enum, properties, required,
-/// additionalProperties: false, items, minItems, maxItems, minimum, maximum,
-/// exclusiveMinimum, exclusiveMaximum, minLength, oneOf, $ref to `#/$defs/`).
-fn check(schema: &Value, root: &Value, v: &Value, path: &str) -> Result<(), String> {
+/// `scene.schema.json` uses (boolean schemas, type, const, enum, properties,
+/// required, additionalProperties: false, items, minItems, maxItems, minimum,
+/// maximum, exclusiveMinimum, exclusiveMaximum, minLength, oneOf, allOf,
+/// if/then/else, $ref to `#/$defs/`). `ptr` is the schema location of
+/// `schema`; every property met is recorded in `seen` as `ptr/properties/key`
+/// (for oneOf, only the matching alternative's).
+fn check(
+    schema: &Value,
+    root: &Value,
+    v: &Value,
+    path: &str,
+    ptr: &str,
+    seen: &mut BTreeSet<String>,
+) -> Result<(), String> {
     let fail = |m: String| Err(format!("{path}: {m}"));
+    match schema {
+        Value::Bool(true) => return Ok(()),
+        Value::Bool(false) => return fail("is not allowed here".into()),
+        _ => {}
+    }
     if let Some(r) = schema.get("$ref").and_then(Value::as_str) {
         let name = r.strip_prefix("#/$defs/").expect("only local refs");
-        check(&root["$defs"][name], root, v, path)?;
+        check(&root["$defs"][name], root, v, path, &format!("#/$defs/{name}"), seen)?;
     }
     if let Some(alts) = schema.get("oneOf").and_then(Value::as_array) {
-        let n = alts.iter().filter(|s| check(s, root, v, path).is_ok()).count();
-        if n != 1 {
-            return fail(format!("matches {n} of the oneOf alternatives"));
+        let mut matched = Vec::new();
+        for (n, s) in alts.iter().enumerate() {
+            let mut mine = BTreeSet::new();
+            if check(s, root, v, path, &format!("{ptr}/oneOf/{n}"), &mut mine).is_ok() {
+                matched.push(mine);
+            }
+        }
+        if matched.len() != 1 {
+            return fail(format!("matches {} of the oneOf alternatives", matched.len()));
+        }
+        seen.extend(matched.pop().unwrap());
+    }
+    if let Some(all) = schema.get("allOf").and_then(Value::as_array) {
+        for (n, s) in all.iter().enumerate() {
+            check(s, root, v, path, &format!("{ptr}/allOf/{n}"), seen)?;
+        }
+    }
+    if let Some(cond) = schema.get("if") {
+        let branch = if check(cond, root, v, path, "if", &mut BTreeSet::new()).is_ok() { "then" } else { "else" };
+        if let Some(s) = schema.get(branch) {
+            check(s, root, v, path, &format!("{ptr}/{branch}"), seen)?;
         }
     }
     if let Some(c) = schema.get("const")
@@ -96,7 +131,7 @@ fn check(schema: &Value, root: &Value, v: &Value, path: &str) -> Result<(), Stri
         }
         if let Some(items) = schema.get("items") {
             for (n, x) in a.iter().enumerate() {
-                check(items, root, x, &format!("{path}[{n}]"))?;
+                check(items, root, x, &format!("{path}[{n}]"), &format!("{ptr}/items"), seen)?;
             }
         }
     }
@@ -111,7 +146,10 @@ fn check(schema: &Value, root: &Value, v: &Value, path: &str) -> Result<(), Stri
         }
         for (k, x) in o {
             match props.and_then(|p| p.get(k)) {
-                Some(s) => check(s, root, x, &format!("{path}.{k}"))?,
+                Some(s) => {
+                    check(s, root, x, &format!("{path}.{k}"), &format!("{ptr}/properties/{k}"), seen)?;
+                    seen.insert(format!("{ptr}/properties/{k}"));
+                }
                 None if schema.get("additionalProperties") == Some(&Value::Bool(false)) => {
                     return fail(format!("unknown property {k}"));
                 }
@@ -120,6 +158,56 @@ fn check(schema: &Value, root: &Value, v: &Value, path: &str) -> Result<(), Stri
         }
     }
     Ok(())
+}
+
+/// [`check`] from the schema's root, recording nothing.
+fn validate_doc(schema: &Value, v: &Value) -> Result<(), String> {
+    check(schema, schema, v, "doc", "#", &mut BTreeSet::new())
+}
+
+/// Every property the schema names, as `ptr/properties/key`, outside the
+/// `if`/`then`/`else` rules (which restate properties, not define them).
+fn schema_properties(schema: &Value, ptr: &str, out: &mut BTreeSet<String>) {
+    match schema {
+        Value::Object(o) => {
+            for (k, x) in o {
+                if matches!(k.as_str(), "if" | "then" | "else" | "default") {
+                    continue;
+                }
+                let here = format!("{ptr}/{k}");
+                if k == "properties" {
+                    for (name, sub) in x.as_object().unwrap() {
+                        out.insert(format!("{here}/{name}"));
+                        schema_properties(sub, &format!("{here}/{name}"), out);
+                    }
+                } else {
+                    schema_properties(x, &here, out);
+                }
+            }
+        }
+        Value::Array(a) => {
+            for (n, x) in a.iter().enumerate() {
+                schema_properties(x, &format!("{ptr}/{n}"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Whether two JSON values are equal, numbers within a relative 1e-12
+/// (serde_json's float parsing may differ from the printed value by an ulp).
+fn approx_eq(a: &Value, b: &Value) -> bool {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            (x - y).abs() <= 1e-12 * x.abs().max(y.abs())
+        }
+        (Value::Array(x), Value::Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(x, y)| approx_eq(x, y)),
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| approx_eq(v, w)))
+        }
+        _ => a == b,
+    }
 }
 
 #[test]
@@ -134,51 +222,173 @@ fn examples_parse_and_match_the_schema() {
         n += 1;
         let scene = Scene::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let raw: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        check(&schema, &schema, &raw, "example").unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        // What the crate writes back validates too.
+        validate_doc(&schema, &raw).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        // What the crate writes back validates too, and reads back the same.
         let written = serde_json::to_value(&scene).unwrap();
-        check(&schema, &schema, &written, "written").unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        validate_doc(&schema, &written).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let back = serde_json::to_value(Scene::from_json(&written.to_string()).unwrap()).unwrap();
+        assert!(approx_eq(&back, &written), "{}: {back} vs {written}", path.display());
         assert_eq!(scene.base_dir.as_deref(), path.parent());
     }
-    assert!(n >= 2, "expected example scenes in api/examples");
+    assert!(n >= 5, "expected example scenes in api/examples");
+}
+
+/// Documents that, together, give every optional field and every variant.
+fn maximal_documents() -> Vec<Value> {
+    let full = json!({
+        "version": 1,
+        "material": {"preset": {"name": "jade", "seed": 3, "dims": [8, 8, 4], "voxel_size_mm": 0.05}},
+        "core": {"measured": "marble", "g": 0.1},
+        "object": {"type": "builtin", "shape": "torus", "major_mm": 20, "minor_mm": 8, "major_segments": 40,
+                   "minor_segments": 16},
+        "lights": [{"type": "directional", "direction": [0, 1, 1], "irradiance": [1, 1, 1]}],
+        "camera": {"type": "orthographic", "direction": [0, 1, 1], "centre": [0, 0, 0], "up": [0, 1, 0],
+                   "view_height": 60},
+        "environment": {"file": "sky.hdr", "format": "hdr", "yaw_deg": 30, "window": {"type": "laplacian", "lambda": 0.01},
+                        "scale": 2},
+        "mode": "local",
+        "image": {"width": 32, "height": 24, "exposure": -1},
+        "render": {"spp": 16, "seed": 5, "max_depth": 8},
+        "gpu": {"shadows": false, "shadow_map": 1024}
+    });
+    let with = |edits: &[(&str, Value)]| {
+        let mut d = full.clone();
+        for (k, v) in edits {
+            d[*k] = v.clone();
+        }
+        d
+    };
+    vec![
+        full.clone(),
+        with(&[
+            (
+                "material",
+                json!({"preset": {"name": "homogeneous", "material": "skin1", "g": 0.2, "dims": [4, 4, 4],
+                                            "voxel_size_mm": 0.1}}),
+            ),
+            ("core", json!({"sigma_s": [1, 1, 1], "sigma_a": [0.1, 0.1, 0.1], "g": 0.3})),
+            ("object", json!({"type": "builtin", "shape": "sphere", "radius_mm": 5, "rings": 8, "segments": 16})),
+            (
+                "camera",
+                json!({"type": "perspective", "position": [0, 0, 50], "look_at": [0, 0, 0], "up": [0, 1, 0],
+                              "fov_y_deg": 30}),
+            ),
+            (
+                "environment",
+                json!({"file": "sky.exr", "format": "exr", "yaw_deg": 0, "window": {"type": "none"}, "scale": 1}),
+            ),
+            ("mode", json!("environment")),
+            ("lights", json!([])),
+        ]),
+        with(&[
+            ("material", json!({"file": "v.vol"})),
+            ("object", json!({"type": "builtin", "shape": "shape", "diameter_mm": 30, "frequency": 8, "seed": 2})),
+            ("environment", json!({"file": "sky.exr", "window": {"type": "sinc4"}})),
+        ]),
+        with(&[
+            ("material", json!({"asset": "m.srtfmat"})),
+            ("object", json!({"type": "builtin", "shape": "slab", "size_mm": 10, "cells": 4})),
+        ]),
+        with(&[("object", json!({"type": "mesh", "file": "bunny.ply", "scale": 1000}))]),
+        with(&[("object", json!({"type": "asset", "file": "t.srtfobj"}))]),
+        json!({
+            "version": 1,
+            "material": {"preset": {"name": "skin", "seed": 1, "dims": [8, 8, 4], "voxel_size_mm": 0.05}},
+            "core": "absorber",
+            "object": {"type": "slab"},
+            "lights": [{"type": "diffuse_below", "radiance": [1, 1, 1]},
+                       {"type": "directional", "direction": [0, 1, 0], "irradiance": [1, 1, 1]}],
+            "camera": {"type": "orthographic", "direction": [0, 1, 0]}
+        }),
+    ]
 }
 
 #[test]
-fn schema_names_every_top_level_field() {
+fn schema_and_types_name_the_same_fields() {
     let schema = schema();
-    let props: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
-    let mut scene = Scene::from_json(&minimal().to_string()).unwrap();
-    scene.image = Some(ImageSpec { width: 4, height: 4 });
-    let written = serde_json::to_value(&scene).unwrap();
-    let fields: Vec<&String> = written.as_object().unwrap().keys().collect();
-    let (mut a, mut b) = (props.clone(), fields.clone());
-    a.sort();
-    b.sort();
-    assert_eq!(a, b, "schema properties vs Scene fields");
+    // What the crate writes back from the maximal documents covers every
+    // property the schema names (so the types know each of them), and
+    // validates (so the schema allows every key the types write).
+    let mut seen = BTreeSet::new();
+    for doc in maximal_documents() {
+        let scene = Scene::from_json(&doc.to_string()).unwrap_or_else(|e| panic!("{e}: {doc}"));
+        let written = serde_json::to_value(&scene).unwrap();
+        check(&schema, &schema, &written, "written", "#", &mut seen).unwrap_or_else(|e| panic!("{e}: {written}"));
+        check(&schema, &schema, &doc, "doc", "#", &mut BTreeSet::new()).unwrap_or_else(|e| panic!("{e}: {doc}"));
+    }
+    let mut named = BTreeSet::new();
+    schema_properties(&schema, "#", &mut named);
+    let missing: Vec<&String> = named.difference(&seen).collect();
+    assert!(missing.is_empty(), "schema properties no written document uses: {missing:?}");
+    // The top level in particular.
+    let top: BTreeSet<&String> = schema["properties"].as_object().unwrap().keys().collect();
+    let full = serde_json::to_value(Scene::from_json(&maximal_documents()[0].to_string()).unwrap()).unwrap();
+    assert_eq!(top, full.as_object().unwrap().keys().collect(), "schema properties vs Scene fields");
     for r in schema["required"].as_array().unwrap() {
         assert!(
             minimal().get(r.as_str().unwrap()).is_some(),
             "{r} is required by the schema but not by the minimal document"
         );
     }
-    // The schema rejects what serde rejects, in a few cases.
-    let mut bad = minimal();
-    bad["lights"][0]["colour"] = json!(1);
-    assert!(check(&schema, &schema, &bad, "doc").is_err());
-    let mut bad = minimal();
-    bad["core"] = json!("glass");
-    assert!(check(&schema, &schema, &bad, "doc").is_err());
-    assert!(check(&schema, &schema, &minimal(), "doc").is_ok());
+}
+
+#[test]
+fn schema_rejects_what_loading_rejects() {
+    let schema = schema();
+    assert!(validate_doc(&schema, &minimal()).is_ok());
+    type Edit = Box<dyn Fn(&mut Value)>;
+    let mesh = || {
+        let mut v = minimal();
+        v["object"] = json!({"type": "builtin", "shape": "sphere"});
+        v["image"] = json!({"width": 8, "height": 8});
+        v
+    };
+    let cases: Vec<(Value, Edit)> = vec![
+        (minimal(), Box::new(|v| v["lights"][0]["colour"] = json!(1))),
+        (minimal(), Box::new(|v| v["core"] = json!("glass"))),
+        (minimal(), Box::new(|v| v["lights"] = json!([]))),
+        (minimal(), Box::new(|v| v["mode"] = json!("environment"))),
+        (minimal(), Box::new(|v| v["camera"]["up"] = json!([0, 1, 0]))),
+        (
+            minimal(),
+            Box::new(|v| v["camera"] = json!({"type": "perspective", "position": [0, 1, 0], "look_at": [0, 0, 0]})),
+        ),
+        (minimal(), Box::new(|v| v["image"] = json!({"width": 8, "height": 8, "exposure": 31}))),
+        (minimal(), Box::new(|v| v["gpu"] = json!({"shadow_map": 0}))),
+        (mesh(), Box::new(|v| v.as_object_mut().unwrap().remove("image").map(|_| ()).unwrap())),
+        (mesh(), Box::new(|v| v["lights"] = json!([{"type": "diffuse_below", "radiance": [1, 1, 1]}]))),
+        (mesh(), Box::new(|v| v["object"]["shape"] = json!("cube"))),
+        (mesh(), Box::new(|v| v["object"]["radius_mm"] = json!(0))),
+        (
+            mesh(),
+            Box::new(|v| {
+                v["camera"] =
+                    json!({"type": "perspective", "position": [0, 0, 9], "look_at": [0, 0, 0], "fov_y_deg": 180})
+            }),
+        ),
+        (mesh(), Box::new(|v| v["environment"] = json!({"file": "a.exr", "window": {"type": "sinc4", "x": 1}}))),
+    ];
+    for (n, (base, edit)) in cases.into_iter().enumerate() {
+        assert!(validate_doc(&schema, &base).is_ok(), "case {n}: base");
+        let mut bad = base;
+        edit(&mut bad);
+        assert!(validate_doc(&schema, &bad).is_err(), "case {n}: the schema accepts {bad}");
+        assert!(Scene::from_json(&bad.to_string()).is_err(), "case {n}: loading accepts {bad}");
+    }
 }
 
 #[test]
 fn loading_normalises_and_defaults() {
     let s = Scene::from_json(&minimal().to_string()).unwrap();
     assert_eq!(s.lights[0], LightSpec::Directional { direction: [0.0, 1.0, 0.0], irradiance: [1.0; 3] });
-    let CameraSpec::Orthographic { direction } = s.camera;
+    let CameraSpec::Orthographic { direction, centre: None, up: None, view_height: None } = s.camera else {
+        panic!("orthographic")
+    };
     assert!((direction[1] - 0.5f64.sqrt()).abs() < 1e-15 && (direction[2] - 0.5f64.sqrt()).abs() < 1e-15);
     assert_eq!(s.render, RenderSpec { spp: 256, seed: 1, max_depth: None });
     assert_eq!(s.image, None);
+    assert_eq!((s.mode, s.environment.clone(), s.gpu), (LightingMode::Local, None, GpuSpec::default()));
+    assert_eq!(s.exposure(), 0.0);
     assert!(s.core_medium().unwrap().is_some());
     // World <-> slab frames: volume z is world +Y, volume y is world -Z.
     assert_eq!(slab_to_world(DVec3::Z), DVec3::Y);
