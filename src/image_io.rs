@@ -217,6 +217,49 @@ pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<(), ImageErr
     })
 }
 
+/// `img` as 8-bit sRGB PNG bytes through [`tone_map`] (what [`write_png`]
+/// writes), for a response body. Encoded with fast compression: a served
+/// frame's latency matters more than its size.
+pub fn encode_png(img: &Image, exposure: f32) -> Result<Vec<u8>, ImageError> {
+    use image::ImageEncoder;
+    img.check()?;
+    if !exposure.is_finite() {
+        return Err(ImageError::Exposure(exposure));
+    }
+    let bytes: Vec<u8> = img.data.iter().flat_map(|p| p.map(|v| tone_map(v, exposure))).collect();
+    let mut out = Vec::with_capacity(bytes.len() / 2);
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut out,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Sub,
+    )
+    .write_image(&bytes, img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
+    .map_err(|error| ImageError::Png { path: "(memory)".into(), error })?;
+    Ok(out)
+}
+
+/// `img` times `2^exposure` as linear float32 RGB OpenEXR bytes (what
+/// [`write_exr`] writes at exposure 0), for a response body.
+pub fn encode_exr(img: &Image, exposure: f32) -> Result<Vec<u8>, ImageError> {
+    use exr::prelude::*;
+    img.check()?;
+    if !exposure.is_finite() {
+        return Err(ImageError::Exposure(exposure));
+    }
+    let k = exposure.exp2();
+    let channels = SpecificChannels::rgb(|Vec2(x, y): Vec2<usize>| {
+        let p = img.data[y * img.width + x];
+        (p[0] * k, p[1] * k, p[2] * k)
+    });
+    let layer = Layer::new((img.width, img.height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, channels);
+    let mut out = std::io::Cursor::new(Vec::new());
+    exr::image::Image::from_layer(layer)
+        .write()
+        .to_buffered(&mut out)
+        .map_err(|error| ImageError::Exr { path: "(memory)".into(), error })?;
+    Ok(out.into_inner())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -265,5 +308,13 @@ mod tests {
         assert_eq!(back.get_pixel(1, 0).0[0], tone_map(1.0, -4.0));
         assert!(write_png(&p, &ramp(4, 4), f32::INFINITY).is_err());
         assert!(write_png(&p, &Image { width: 0, height: 0, data: vec![] }, 0.0).is_err());
+        // The in-memory encoders give the same pixels.
+        let png = image::load_from_memory(&encode_png(&ramp(4, 4), -4.0).unwrap()).unwrap().to_rgb8();
+        assert_eq!(png, back);
+        let bytes = encode_exr(&ramp(3, 2), 1.0).unwrap();
+        let p2 = dir.path().join("b.exr");
+        std::fs::write(&p2, bytes).unwrap();
+        let e = read_exr(&p2).unwrap();
+        assert_eq!(e.data[5], ramp(3, 2).data[5].map(|v| v * 2.0));
     }
 }

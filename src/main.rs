@@ -30,6 +30,8 @@ enum BenchCommand {
     Precompute(cli::bench::Args),
     /// The object precompute: wall time against error of the core radiance.
     Object(cli::bench_object::Args),
+    /// The GPU renderer: frame time split into render, readback and encode.
+    Render(cli::bench_render::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -43,5 +45,6 @@ fn main() -> anyhow::Result<()> {
         Command::Object(a) => cli::object::run(*a),
         Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
         Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),
+        Command::Bench(BenchCommand::Render(a)) => cli::bench_render::run(a),
     }
 }

@@ -1,0 +1,215 @@
+//! `srtf bench render`: frame time of the resident GPU renderer, split into
+//! render (record, submit, GPU work), readback and encode (PNG, EXR), for
+//! local lighting (with and without shadow maps) and environment lighting,
+//! and for the array formats the compression chooses against f32. Latency
+//! is one frame start to end; throughput runs frames back to back with the
+//! encode of frame `n` on another thread while frame `n + 1` renders (two
+//! frames in flight). Every frame is also checked against the CPU twin on
+//! the first frame of each variant, so a fast but wrong variant shows.
+
+use anyhow::{Context, Result, anyhow};
+use glam::DVec3;
+use srtf::compress::{Compressed, Format, Options, Quant, compress};
+use srtf::envmap::{EnvSettings, project};
+use srtf::gpu::{Gpu, GpuOptions};
+use srtf::image_io::{Image, encode_exr, encode_png};
+use srtf::object::{ObjectAsset, ObjectSettings};
+use srtf::reference::DirectionalLight;
+use srtf::render::gpu::Renderer;
+use srtf::render::{FrameParams, Mode, cpu, framing_camera};
+use srtf::transport::material::Tables;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+/// Arguments of `srtf bench render`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The material asset.
+    #[arg(long)]
+    pub material: PathBuf,
+    /// An object asset made with this material (skips the object precompute);
+    /// written there after the precompute when it does not exist.
+    #[arg(long)]
+    pub object: Option<PathBuf>,
+    /// The built-in mesh when no object is given.
+    #[arg(long, default_value = "shape")]
+    pub builtin: String,
+    /// The core when no object is given.
+    #[arg(long, default_value = "marble")]
+    pub core: String,
+    /// Frame size, pixels.
+    #[arg(long, default_value_t = 512)]
+    pub size: u32,
+    /// Frames timed per variant.
+    #[arg(long, default_value_t = 20)]
+    pub frames: usize,
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Runs the benchmark and prints a Markdown table.
+pub fn run(a: Args) -> Result<()> {
+    let (tables, _, material_id) =
+        Tables::load(&a.material).with_context(|| format!("reading {}", a.material.display()))?;
+    let object = match &a.object {
+        Some(p) if p.exists() => ObjectAsset::load(p).with_context(|| format!("reading {}", p.display()))?.0,
+        _ => {
+            let core = super::object::parse_core(&a.core)?;
+            let mesh = super::object::load_mesh(None, Some(&a.builtin), 1.0)?;
+            let t = Instant::now();
+            let o = ObjectAsset::precompute(
+                mesh,
+                &tables,
+                &material_id,
+                &core,
+                &ObjectSettings::default(),
+                &|_| {},
+                &AtomicBool::new(false),
+            )?;
+            eprintln!("object precompute: {:.1} s", t.elapsed().as_secs_f64());
+            if let Some(p) = &a.object {
+                o.save(p)?;
+            }
+            o
+        }
+    };
+    let object = Arc::new(object);
+    let variants: Vec<(&str, Compressed)> = vec![
+        ("auto", compress(&tables, Some(&material_id), &Options::default())?),
+        (
+            "f32",
+            compress(&tables, Some(&material_id), &Options { quant: Quant::Fixed(Format::F32), ..Options::default() })?,
+        ),
+    ];
+    let env = {
+        // A sky with a warm sun patch, as in the GPU tests.
+        let (w, h) = (128, 64);
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let theta = std::f64::consts::PI * (y as f64 + 0.5) / h as f64;
+                let phi = 2.0 * std::f64::consts::PI * (x as f64 + 0.5) / w as f64;
+                let up = theta.cos();
+                let sun = if (theta - 0.6).abs() < 0.2 && (phi - 1.0).abs() < 0.3 { 20.0 } else { 0.0 };
+                data.push([
+                    (0.3 + 0.2 * up + sun) as f32,
+                    (0.4 + 0.3 * up + 0.8 * sun) as f32,
+                    (0.6 + 0.5 * up) as f32,
+                ]);
+            }
+        }
+        project(&Image { width: w, height: h, data }, &EnvSettings::default())?
+    };
+    let gpu = Gpu::start(&GpuOptions::default())?;
+    let info = gpu.adapter_info().clone();
+    let camera = framing_camera(&object.mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y);
+    let sun = DirectionalLight { direction: DVec3::new(0.5, 0.8, 0.6), irradiance: [1.0; 3] };
+    println!(
+        "adapter: {} ({:?}, {:?}); {} vertices, {} triangles; {}x{} frames; {} CPU threads",
+        info.name,
+        info.device_type,
+        info.backend,
+        object.mesh.positions.len(),
+        object.mesh.triangles.len(),
+        a.size,
+        a.size,
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    );
+    println!();
+    println!(
+        "| variant | mode | bytes uploaded | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | vs CPU twin |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for (name, material) in variants {
+        let material = Arc::new(material);
+        let (m2, o2) = (material.clone(), object.clone());
+        let resident = gpu
+            .run(move |ctx| -> Result<_, srtf::render::RenderError> {
+                let r = Renderer::new(&ctx.device)?;
+                let m = r.upload_material(ctx, &m2)?;
+                let o = r.upload_object(ctx, &o2)?;
+                Ok(Arc::new((r, m, o)))
+            })?
+            .map_err(|e| anyhow!("{e}"))?;
+        for (mode_name, mode, shadows) in [
+            ("local, shadows", Mode::Local, true),
+            ("local, no shadows", Mode::Local, false),
+            ("environment", Mode::Environment, false),
+        ] {
+            let mut params = FrameParams::local(camera.clone(), a.size, a.size, sun.clone());
+            params.mode = mode;
+            params.shadows = shadows;
+            if mode == Mode::Environment {
+                params.lights.clear();
+                params.environment = Some(env.clone());
+            }
+            let frame = |res: &Arc<(Renderer, srtf::render::gpu::GpuMaterial, srtf::render::gpu::GpuObject)>,
+                         p: &FrameParams| {
+                let (res, p) = (res.clone(), p.clone());
+                gpu.run(move |ctx| res.0.render(ctx, &res.1, &res.2, &p, false))
+            };
+            // Warm up (pipeline caches, target allocation), and check once.
+            let first = frame(&resident, &params)??;
+            let twin = cpu::render(&object, &material, &params)?;
+            let (mut num, mut den) = (0.0f64, 0.0f64);
+            for (g, c) in first.image.data.iter().zip(&twin.image.data) {
+                for k in 0..3 {
+                    num += (g[k] as f64 - c[k] as f64).powi(2);
+                    den += (c[k] as f64).powi(2);
+                }
+            }
+            let twin_err = (num / den).sqrt();
+            let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
+            for _ in 0..a.frames {
+                let t = Instant::now();
+                let f = frame(&resident, &params)??;
+                let t1 = Instant::now();
+                let _ = encode_png(&f.image, 0.0)?;
+                let t2 = Instant::now();
+                total.push((t2 - t).as_secs_f64() * 1e3);
+                let _ = encode_exr(&f.image, 0.0)?;
+                png.push((t2 - t1).as_secs_f64() * 1e3);
+                exr.push(t2.elapsed().as_secs_f64() * 1e3);
+                render.push(f.times.render_ms);
+                readback.push(f.times.readback_ms);
+            }
+            // Throughput: encode on a second thread while the next frame renders.
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Image>(1);
+            let encoder = std::thread::spawn(move || {
+                for img in rx {
+                    let _ = encode_png(&img, 0.0);
+                }
+            });
+            let t = Instant::now();
+            for _ in 0..a.frames {
+                let f = frame(&resident, &params)??;
+                tx.send(f.image).map_err(|_| anyhow!("encoder stopped"))?;
+            }
+            drop(tx);
+            encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
+            let fps = a.frames as f64 / t.elapsed().as_secs_f64();
+            println!(
+                "| {name} | {mode_name} | {} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1e} |",
+                material.report.total.bytes + resident.2.bytes,
+                percentile(&mut render, 0.5),
+                percentile(&mut render, 0.9),
+                percentile(&mut readback, 0.5),
+                percentile(&mut png, 0.5),
+                percentile(&mut exr, 0.5),
+                percentile(&mut total, 0.5),
+                fps,
+                twin_err
+            );
+        }
+    }
+    println!();
+    println!(
+        "latency = render + readback + PNG encode of one frame (median); paper, Table 1: 31 fps local, 17 fps environment on a 2004 GPU"
+    );
+    Ok(())
+}
