@@ -18,6 +18,7 @@
 //! - [`mod@reference`]: the brute-force volumetric path tracer (ground truth).
 //! - [`render`]: the resident GPU renderer and its CPU twin (the compressed formulas per pixel).
 //! - [`image_io`]: EXR and PNG output; [`envmap`]: HDR environment maps to SH.
+//! - [`service`]: the HTTP service (`srtf serve`): store, job queue, REST API.
 //!
 //! Conventions (units, frames, the exact meaning of every tabulated function)
 //! are those of `PHYSICS.md` in the design folder; where this crate chooses,
@@ -38,6 +39,7 @@ pub mod reference;
 pub mod render;
 pub mod sampling;
 pub mod scene;
+pub mod service;
 pub mod sh;
 pub mod stats;
 pub mod transport;

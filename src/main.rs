@@ -22,6 +22,8 @@ enum Command {
     Reference(cli::reference::Args),
     /// Object precompute: a mesh and a material in, an object asset out.
     Object(Box<cli::object::Args>),
+    /// The HTTP service: REST API, precompute jobs, frames, browser client.
+    Serve(Box<cli::serve::Args>),
 }
 
 #[derive(Subcommand, Debug)]
@@ -43,6 +45,7 @@ fn main() -> anyhow::Result<()> {
         Command::Precompute(a) => cli::precompute::run(*a),
         Command::Reference(a) => cli::reference::run(a),
         Command::Object(a) => cli::object::run(*a),
+        Command::Serve(a) => cli::serve::run(*a),
         Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
         Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),
         Command::Bench(BenchCommand::Render(a)) => cli::bench_render::run(a),

@@ -6,3 +6,4 @@ pub mod object;
 pub mod precompute;
 pub mod progress;
 pub mod reference;
+pub mod serve;

@@ -1,0 +1,145 @@
+//! `srtf serve`: the HTTP service, with the built-in demo seeded at first start.
+
+use anyhow::{Context, Result};
+use srtf::service::jobs::{JobSpec, JobState, MeshSource, Submitted};
+use srtf::service::store::AssetKind;
+use srtf::service::{Config, Service};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Arguments of `srtf serve`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Address to listen on (port 0 picks a free port; the address is printed).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: String,
+    /// Data directory: blobs, the metadata database, checkpoints.
+    #[arg(long, default_value = "srtf-data")]
+    pub data: PathBuf,
+    /// Job worker threads (each job uses every core through rayon).
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+    /// Most jobs waiting at once (429 beyond).
+    #[arg(long, default_value_t = 64)]
+    pub queue: usize,
+    /// Largest request body, MiB.
+    #[arg(long, default_value_t = 64)]
+    pub max_body_mib: usize,
+    /// Frames rendered at once.
+    #[arg(long, default_value_t = 2)]
+    pub renders: usize,
+    /// Do not seed the demo (jade material, jade torus over marble).
+    #[arg(long)]
+    pub no_demo: bool,
+    /// Threads of the precompute and render pool (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Marker written once the demo's jobs are submitted.
+const DEMO_MARKER: &str = "demo-seeded";
+
+/// Queues the demo as ordinary jobs: the jade preset at the README's small
+/// budget (2000 photons), then a jade torus over a marble core. Runs on
+/// its own thread; idempotent (deterministic job keys), and skipped once
+/// the marker file exists.
+fn seed_demo(service: Service) {
+    let st = &service.state;
+    let marker = st.store.dir().join(DEMO_MARKER);
+    if marker.exists() {
+        return;
+    }
+    let run = || -> Result<()> {
+        let spec: srtf::volume::presets::PresetSpec =
+            serde_json::from_value(serde_json::json!({"name": "jade", "seed": 1}))?;
+        let vol = srtf::volume::presets::build(&spec)?;
+        let bytes = srtf::volume::format::encode(&vol, Some(&serde_json::to_string(&spec)?));
+        let params =
+            serde_json::json!({"source": "preset", "preset": spec, "dims": vol.dims, "voxel_size_mm": vol.voxel_size});
+        let v = st.store.put(AssetKind::Volume, &bytes, "jade (demo)", params)?;
+        let settings = srtf::transport::Settings { photons: 2000, ..Default::default() };
+        let job = match st.jobs.submit(JobSpec::Material { volume: v.id, settings }, "jade (demo)")? {
+            Submitted::Existing(j) | Submitted::Pending(j) => j.record.id,
+        };
+        tracing::info!(job = %job, "demo: jade material queued");
+        let material = loop {
+            let Some(j) = st.jobs.get(&job)? else { anyhow::bail!("demo job vanished") };
+            match j.record.state {
+                JobState::Done => break j.record.result.get("material").cloned().context("demo material result")?,
+                JobState::Failed | JobState::Cancelled => {
+                    anyhow::bail!("the demo material job ended {:?}: {:?}", j.record.state, j.record.error)
+                }
+                _ if !st.ready.load(std::sync::atomic::Ordering::Relaxed) => return Ok(()),
+                _ => std::thread::sleep(Duration::from_millis(500)),
+            }
+        };
+        let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).context("marble core")?;
+        let spec = JobSpec::Object {
+            mesh: MeshSource::Builtin("torus".into()),
+            material,
+            core,
+            settings: srtf::object::ObjectSettings::default(),
+        };
+        st.jobs.submit(spec, "jade torus (demo)")?;
+        tracing::info!("demo: jade torus queued");
+        std::fs::write(&marker, b"the demo jobs were submitted\n")?;
+        Ok(())
+    };
+    if let Err(e) = run() {
+        tracing::warn!(error = %e, "demo seeding stopped");
+    }
+}
+
+/// Runs `srtf serve`.
+pub fn run(a: Args) -> Result<()> {
+    if let Some(n) = a.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().ok();
+    }
+    let mut config = Config::new(a.data.clone());
+    config.workers = a.workers.max(1);
+    config.queue_capacity = a.queue.max(1);
+    config.max_body_bytes = a.max_body_mib.max(1) << 20;
+    config.max_concurrent_renders = a.renders.max(1);
+    let service = Service::start(config).with_context(|| format!("opening the data directory {}", a.data.display()))?;
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the async runtime")?;
+    rt.block_on(async move {
+        let listener =
+            tokio::net::TcpListener::bind(&a.addr).await.with_context(|| format!("listening on {}", a.addr))?;
+        let addr = listener.local_addr()?;
+        println!("srtf serving on http://{addr} (data in {})", a.data.display());
+        std::io::stdout().flush().ok();
+        if !a.no_demo {
+            let s = service.clone();
+            std::thread::Builder::new().name("srtf-demo".into()).spawn(move || seed_demo(s))?;
+        }
+        srtf::service::serve(listener, service, shutdown_signal()).await.context("serving")?;
+        tracing::info!("stopped");
+        Ok(())
+    })
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+    tracing::info!("shutdown requested: finishing open requests, checkpointing running jobs");
+}

@@ -1,0 +1,405 @@
+//! The service's store: content-addressed blobs on disk and metadata in an
+//! embedded redb database.
+//!
+//! # Layout of the data directory
+//! - `blobs/<first two hex>/<id>`: the bytes of one asset. `id` is the
+//!   asset's content id ([`content_id`]): for the crate's own containers
+//!   (volumes, materials, compressed materials, objects) the hex of their
+//!   BLAKE3 trailer, i.e. the id [`crate::asset::content_id`] gives and that
+//!   an object's header records for its material; for foreign files (mesh
+//!   and environment uploads) the BLAKE3 of all the bytes.
+//! - `meta.redb`: tables `assets` (id -> [`AssetRecord`] JSON) and `jobs`
+//!   (id -> [`super::jobs::JobRecord`] JSON).
+//! - `checkpoints/<job id>/`: finished work units of running material jobs.
+//!
+//! # Durability
+//! A blob is written to a temporary file in its final directory, fsynced,
+//! renamed over its name, and the directory is fsynced: after a crash the
+//! name holds either nothing or the whole blob. Its record is committed to
+//! redb (fsync on commit) only after that, so a committed record always
+//! names a complete blob; a blob without a record (a crash between the two)
+//! is harmless and is adopted when the same bytes arrive again. Every read
+//! recomputes the hash and refuses a blob whose bytes do not match its id.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
+use serde::{Deserialize, Serialize};
+
+/// Asset records by id.
+const ASSETS: TableDefinition<&str, &[u8]> = TableDefinition::new("assets");
+/// Job records by id.
+const JOBS: TableDefinition<&str, &[u8]> = TableDefinition::new("jobs");
+
+/// Errors of the store.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// Reading or writing a file failed.
+    #[error("store i/o: {0}")]
+    Io(#[from] std::io::Error),
+    /// The database failed.
+    #[error("store database: {0}")]
+    Db(String),
+    /// A record does not parse (written by an incompatible build, or corrupt).
+    #[error("store record {key}: {message}")]
+    Record {
+        /// The record's key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A blob's bytes do not hash to its id.
+    #[error("blob {0} is corrupt: its content does not match its id")]
+    Corrupt(String),
+    /// No blob or record with this id.
+    #[error("no asset {0}")]
+    Missing(String),
+}
+
+impl From<redb::Error> for StoreError {
+    fn from(e: redb::Error) -> Self {
+        StoreError::Db(e.to_string())
+    }
+}
+
+macro_rules! db_err {
+    ($($t:ty),*) => {$(impl From<$t> for StoreError {
+        fn from(e: $t) -> Self { StoreError::Db(e.to_string()) }
+    })*};
+}
+db_err!(redb::DatabaseError, redb::TransactionError, redb::TableError, redb::StorageError, redb::CommitError);
+
+/// What an asset is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AssetKind {
+    /// A base volume in srtf's own format (uploads in other formats are converted).
+    Volume,
+    /// A mesh file as uploaded (OBJ, PLY, glTF, GLB).
+    Mesh,
+    /// An environment map as uploaded (EXR, HDR).
+    Environment,
+    /// A material file (`MAT `): the tabulated shell transport.
+    Material,
+    /// A compressed material (`CMAT`) for the GPU renderer.
+    Compressed,
+    /// An object file (`OBJ `): mesh, material id, core radiance and transfer.
+    Object,
+}
+
+impl AssetKind {
+    /// Every kind.
+    pub const ALL: [AssetKind; 6] = [
+        AssetKind::Volume,
+        AssetKind::Mesh,
+        AssetKind::Environment,
+        AssetKind::Material,
+        AssetKind::Compressed,
+        AssetKind::Object,
+    ];
+
+    /// Whether the bytes are one of the crate's checksummed containers,
+    /// whose content id is their BLAKE3 trailer.
+    pub fn is_container(self) -> bool {
+        !matches!(self, AssetKind::Mesh | AssetKind::Environment)
+    }
+
+    /// The lowercase name, as in JSON and URLs.
+    pub fn name(self) -> &'static str {
+        match self {
+            AssetKind::Volume => "volume",
+            AssetKind::Mesh => "mesh",
+            AssetKind::Environment => "environment",
+            AssetKind::Material => "material",
+            AssetKind::Compressed => "compressed",
+            AssetKind::Object => "object",
+        }
+    }
+}
+
+/// The content id of `bytes` stored as `kind` (see the module docs).
+pub fn content_id(kind: AssetKind, bytes: &[u8]) -> String {
+    if kind.is_container() && bytes.len() >= 32 {
+        crate::asset::content_id(bytes)
+    } else {
+        blake3::hash(bytes).to_hex().to_string()
+    }
+}
+
+/// Whether `bytes` match `id` as `kind`: for containers, the trailer must
+/// also equal the hash of what precedes it.
+fn verify(kind: AssetKind, id: &str, bytes: &[u8]) -> bool {
+    if kind.is_container() {
+        bytes.len() >= 32 && {
+            let h = blake3::hash(&bytes[..bytes.len() - 32]);
+            h.as_bytes() == &bytes[bytes.len() - 32..] && h.to_hex().as_str() == id
+        }
+    } else {
+        blake3::hash(bytes).to_hex().as_str() == id
+    }
+}
+
+/// Whether `s` looks like a content id (64 lowercase hex digits); anything
+/// else is never used as a path.
+pub fn is_id(s: &str) -> bool {
+    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
+
+/// The metadata of one stored asset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AssetRecord {
+    /// Content id (64 hex digits).
+    pub id: String,
+    /// What it is.
+    pub kind: AssetKind,
+    /// A human name (the upload's file name, the preset, the job's kind).
+    pub name: String,
+    /// Size of the blob, bytes.
+    pub size: u64,
+    /// When it was first stored, RFC 3339 UTC.
+    pub created: String,
+    /// Kind-specific facts: dimensions, import options and report, the job
+    /// that made it, the ids it was made from.
+    pub parameters: serde_json::Value,
+}
+
+/// The store: a data directory and its database.
+pub struct Store {
+    dir: PathBuf,
+    db: Database,
+}
+
+impl Store {
+    /// Opens (creating if needed) the store in `dir`.
+    pub fn open(dir: &Path) -> Result<Store, StoreError> {
+        std::fs::create_dir_all(dir.join("blobs"))?;
+        let db = Database::create(dir.join("meta.redb"))?;
+        let w = db.begin_write()?;
+        {
+            w.open_table(ASSETS)?;
+            w.open_table(JOBS)?;
+        }
+        w.commit()?;
+        Ok(Store { dir: dir.to_path_buf(), db })
+    }
+
+    /// The data directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The directory of a job's checkpoints.
+    pub fn checkpoint_dir(&self, job: &str) -> PathBuf {
+        self.dir.join("checkpoints").join(job)
+    }
+
+    fn blob_path(&self, id: &str) -> PathBuf {
+        self.dir.join("blobs").join(&id[..2]).join(id)
+    }
+
+    /// Stores `bytes` as an asset of `kind` and records it; the same bytes
+    /// give the same id and are stored once (the first record is kept).
+    /// Returns the record.
+    pub fn put(
+        &self,
+        kind: AssetKind,
+        bytes: &[u8],
+        name: &str,
+        parameters: serde_json::Value,
+    ) -> Result<AssetRecord, StoreError> {
+        let id = content_id(kind, bytes);
+        if let Some(r) = self.asset(&id)? {
+            if r.kind == kind && self.blob_ok(&r) {
+                return Ok(r);
+            }
+        }
+        let path = self.blob_path(&id);
+        let intact = std::fs::read(&path).is_ok_and(|b| verify(kind, &id, &b));
+        if !intact {
+            write_durably(&path, bytes)?;
+        }
+        let rec = AssetRecord {
+            id: id.clone(),
+            kind,
+            name: name.to_string(),
+            size: bytes.len() as u64,
+            created: now_rfc3339(),
+            parameters,
+        };
+        self.put_json(ASSETS, &id, &rec)?;
+        Ok(rec)
+    }
+
+    fn blob_ok(&self, r: &AssetRecord) -> bool {
+        std::fs::metadata(self.blob_path(&r.id)).is_ok_and(|m| m.len() == r.size)
+    }
+
+    /// The record of asset `id`, if any.
+    pub fn asset(&self, id: &str) -> Result<Option<AssetRecord>, StoreError> {
+        if !is_id(id) {
+            return Ok(None);
+        }
+        self.get_json(ASSETS, id)
+    }
+
+    /// Every asset of `kind`, oldest first.
+    pub fn assets(&self, kind: AssetKind) -> Result<Vec<AssetRecord>, StoreError> {
+        let mut v: Vec<AssetRecord> =
+            self.all_json(ASSETS)?.into_iter().filter(|r: &AssetRecord| r.kind == kind).collect();
+        v.sort_by(|a, b| a.created.cmp(&b.created).then(a.id.cmp(&b.id)));
+        Ok(v)
+    }
+
+    /// The bytes of asset `id` of `kind`, verified against the id.
+    pub fn read(&self, kind: AssetKind, id: &str) -> Result<Vec<u8>, StoreError> {
+        match self.asset(id)? {
+            Some(r) if r.kind == kind => {}
+            _ => return Err(StoreError::Missing(id.to_string())),
+        }
+        let bytes = std::fs::read(self.blob_path(id)).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => StoreError::Missing(id.to_string()),
+            _ => StoreError::Io(e),
+        })?;
+        if !verify(kind, id, &bytes) {
+            return Err(StoreError::Corrupt(id.to_string()));
+        }
+        Ok(bytes)
+    }
+
+    /// Whether asset `id` of `kind` has a record and a blob of its size.
+    pub fn has(&self, kind: AssetKind, id: &str) -> bool {
+        matches!(self.asset(id), Ok(Some(r)) if r.kind == kind && self.blob_ok(&r))
+    }
+
+    /// Writes (inserts or replaces) a job record.
+    pub fn put_job<T: Serialize>(&self, id: &str, job: &T) -> Result<(), StoreError> {
+        self.put_json(JOBS, id, job)
+    }
+
+    /// A job record.
+    pub fn job<T: for<'de> Deserialize<'de>>(&self, id: &str) -> Result<Option<T>, StoreError> {
+        if !is_id(id) {
+            return Ok(None);
+        }
+        self.get_json(JOBS, id)
+    }
+
+    /// Every job record.
+    pub fn jobs<T: for<'de> Deserialize<'de>>(&self) -> Result<Vec<T>, StoreError> {
+        self.all_json(JOBS)
+    }
+
+    fn put_json<T: Serialize>(&self, table: TableDefinition<&str, &[u8]>, key: &str, v: &T) -> Result<(), StoreError> {
+        let bytes =
+            serde_json::to_vec(v).map_err(|e| StoreError::Record { key: key.into(), message: e.to_string() })?;
+        let w = self.db.begin_write()?;
+        {
+            let mut t = w.open_table(table)?;
+            t.insert(key, bytes.as_slice())?;
+        }
+        w.commit()?;
+        Ok(())
+    }
+
+    fn get_json<T: for<'de> Deserialize<'de>>(
+        &self,
+        table: TableDefinition<&str, &[u8]>,
+        key: &str,
+    ) -> Result<Option<T>, StoreError> {
+        let r = self.db.begin_read()?;
+        let t = r.open_table(table)?;
+        let Some(v) = t.get(key)? else { return Ok(None) };
+        serde_json::from_slice(v.value())
+            .map(Some)
+            .map_err(|e| StoreError::Record { key: key.into(), message: e.to_string() })
+    }
+
+    fn all_json<T: for<'de> Deserialize<'de>>(
+        &self,
+        table: TableDefinition<&str, &[u8]>,
+    ) -> Result<Vec<T>, StoreError> {
+        let r = self.db.begin_read()?;
+        let t = r.open_table(table)?;
+        let mut out = Vec::new();
+        for e in t.iter()? {
+            let (k, v) = e?;
+            match serde_json::from_slice(v.value()) {
+                Ok(x) => out.push(x),
+                Err(e) => tracing::warn!(key = k.value(), error = %e, "skipping an unreadable record"),
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Writes `bytes` to `path`: a temporary file in the same directory, fsync,
+/// rename, fsync of the directory (so the rename itself is durable).
+pub fn write_durably(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let mut tmp = tempfile::Builder::new().prefix(".tmp-").tempfile_in(dir)?;
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    std::fs::File::open(dir)?.sync_all()?;
+    Ok(())
+}
+
+/// Seconds since the Unix epoch, as f64.
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The current time as RFC 3339 UTC with milliseconds.
+pub fn now_rfc3339() -> String {
+    rfc3339(unix_now())
+}
+
+/// `t` seconds since the Unix epoch as RFC 3339 UTC with milliseconds
+/// (proleptic Gregorian; Howard Hinnant's days-to-civil algorithm).
+pub fn rfc3339(t: f64) -> String {
+    let ms = (t * 1000.0).round() as i64;
+    let (secs, ms) = (ms.div_euclid(1000), ms.rem_euclid(1000));
+    let (days, sod) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z", sod / 3600, sod / 60 % 60, sod % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rfc3339_known_instants() {
+        assert_eq!(rfc3339(0.0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(rfc3339(951_782_400.5), "2000-02-29T00:00:00.500Z");
+        assert_eq!(rfc3339(1_735_689_599.0), "2024-12-31T23:59:59.000Z");
+    }
+
+    #[test]
+    fn same_bytes_same_id_stored_once_and_corruption_is_detected() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        let a = s.put(AssetKind::Mesh, b"v 0 0 0\n", "a.obj", serde_json::json!({})).unwrap();
+        let b = s.put(AssetKind::Mesh, b"v 0 0 0\n", "b.obj", serde_json::json!({})).unwrap();
+        assert_eq!(a, b, "the second put returns the first record");
+        assert_eq!(s.assets(AssetKind::Mesh).unwrap().len(), 1);
+        assert_eq!(s.read(AssetKind::Mesh, &a.id).unwrap(), b"v 0 0 0\n");
+        assert!(s.read(AssetKind::Volume, &a.id).is_err(), "kind is part of the address");
+        std::fs::write(s.blob_path(&a.id), b"v 0 0 1\n").unwrap();
+        assert!(matches!(s.read(AssetKind::Mesh, &a.id), Err(StoreError::Corrupt(_))));
+        drop(s);
+        let s = Store::open(dir.path()).unwrap();
+        assert!(s.asset(&a.id).unwrap().is_some(), "records survive reopening");
+        assert!(s.asset("../../etc/passwd").unwrap().is_none());
+    }
+}
