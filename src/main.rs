@@ -22,6 +22,8 @@ enum Command {
     Reference(cli::reference::Args),
     /// Object precompute: a mesh and a material in, an object asset out.
     Object(Box<cli::object::Args>),
+    /// One real-time frame of a scene document (GPU renderer), PNG or EXR.
+    Render(Box<cli::render::Args>),
     /// The HTTP service: REST API, precompute jobs, frames, browser client.
     Serve(Box<cli::serve::Args>),
 }
@@ -45,6 +47,7 @@ fn main() -> anyhow::Result<()> {
         Command::Precompute(a) => cli::precompute::run(*a),
         Command::Reference(a) => cli::reference::run(a),
         Command::Object(a) => cli::object::run(*a),
+        Command::Render(a) => cli::render::run(*a),
         Command::Serve(a) => cli::serve::run(*a),
         Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
         Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),

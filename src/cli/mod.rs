@@ -6,4 +6,5 @@ pub mod object;
 pub mod precompute;
 pub mod progress;
 pub mod reference;
+pub mod render;
 pub mod serve;
