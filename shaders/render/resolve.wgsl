@@ -28,6 +28,24 @@
 // (scale, offset) pairs as f32 bits, then the view-group table.
 @group(1) @binding(5) var<storage, read> ptable: array<u32>;
 
+// Taps of the bilinear lookups between sampled directions: 4 (bilinear,
+// the formulas of `srtf::compress::eval`) or 1 (the sample of largest
+// weight, carrying the lookup's total weight): a cheaper variant whose error
+// `srtf bench render` reports against the bilinear one.
+override VIEW_TAPS: u32 = 4u;
+override LIGHT_TAPS: u32 = 4u;
+
+fn nearest(l: Lookup) -> Lookup {
+    var best = 0u;
+    for (var c = 1u; c < 4u; c++) {
+        if l.weights[c] > l.weights[best] {
+            best = c;
+        }
+    }
+    let total = l.weights.x + l.weights.y + l.weights.z + l.weights.w;
+    return Lookup(vec4<u32>(l.samples[best], 0u, 0u, 0u), vec4<f32>(total, 0.0, 0.0, 0.0));
+}
+
 // Up to 32 terms x 3 channels.
 const MAX_SCALARS: u32 = 96u;
 
@@ -257,7 +275,10 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     var wv = to_local(frame_l, to_eye);
     wv.z = max(wv.z, 1e-3);
-    let views = hemisphere_lookup(normalize(wv), material.grid.z, false);
+    var views = hemisphere_lookup(normalize(wv), material.grid.z, false);
+    if VIEW_TAPS == 1u {
+        views = nearest(views);
+    }
     let stride = frame.flags.z;
     var fcore = vec3<f32>(0.0);
     for (var c = 0u; c < 4u; c++) {
@@ -273,7 +294,10 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
             var r = vec3<f32>(0.0);
             let local = to_local(frame_l, light.direction.xyz);
             if local.z > 0.0 && (frame.flags.x == 0u || lit(l, p, n_geom)) {
-                let ls = hemisphere_lookup(local, material.grid.w, true);
+                var ls = hemisphere_lookup(local, material.grid.w, true);
+                if LIGHT_TAPS == 1u {
+                    ls = nearest(ls);
+                }
                 for (var c = 0u; c < 4u; c++) {
                     if views.weights[c] != 0.0 {
                         r += views.weights[c] * shell_local_at(texel, views.samples[c], ls);

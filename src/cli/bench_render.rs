@@ -15,7 +15,7 @@ use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::{Image, encode_exr, encode_png};
 use srtf::object::{ObjectAsset, ObjectSettings};
 use srtf::reference::DirectionalLight;
-use srtf::render::gpu::Renderer;
+use srtf::render::gpu::{Interpolation, Renderer, Taps};
 use srtf::render::{FrameParams, Mode, cpu, framing_camera};
 use srtf::transport::material::Tables;
 use std::path::PathBuf;
@@ -45,6 +45,18 @@ pub struct Args {
     /// Frames timed per variant.
     #[arg(long, default_value_t = 20)]
     pub frames: usize,
+}
+
+/// CPU time of this process (every thread, the software driver's included),
+/// seconds: `utime + stime` from `/proc/self/stat` (Linux; 0 elsewhere).
+/// Unlike wall time it does not grow when other processes share the cores.
+fn process_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let Some(rest) = stat.rfind(')').map(|i| &stat[i + 2..]) else { return 0.0 };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
@@ -79,8 +91,11 @@ pub fn run(a: Args) -> Result<()> {
         }
     };
     let object = Arc::new(object);
+    let auto = compress(&tables, Some(&material_id), &Options::default())?;
     let variants: Vec<(&str, Compressed)> = vec![
-        ("auto", compress(&tables, Some(&material_id), &Options::default())?),
+        ("auto", auto.clone()),
+        ("auto, nearest views", auto.clone()),
+        ("auto, nearest views and lights", auto),
         (
             "f32",
             compress(&tables, Some(&material_id), &Options { quant: Quant::Fixed(Format::F32), ..Options::default() })?,
@@ -128,9 +143,14 @@ pub fn run(a: Args) -> Result<()> {
     for (name, material) in variants {
         let material = Arc::new(material);
         let (m2, o2) = (material.clone(), object.clone());
+        let interp = match name {
+            "auto, nearest views" => Interpolation { views: Taps::Nearest, lights: Taps::Bilinear },
+            "auto, nearest views and lights" => Interpolation { views: Taps::Nearest, lights: Taps::Nearest },
+            _ => Interpolation::default(),
+        };
         let resident = gpu
             .run(move |ctx| -> Result<_, srtf::render::RenderError> {
-                let r = Renderer::new(&ctx.device)?;
+                let r = Renderer::with_interpolation(&ctx.device, interp)?;
                 let m = r.upload_material(ctx, &m2)?;
                 let o = r.upload_object(ctx, &o2)?;
                 Ok(Arc::new((r, m, o)))
@@ -165,6 +185,12 @@ pub fn run(a: Args) -> Result<()> {
             }
             let twin_err = (num / den).sqrt();
             let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
+            let cpu0 = process_cpu_seconds();
+            for _ in 0..a.frames {
+                let f = frame(&resident, &params)??;
+                drop(f);
+            }
+            let cpu_ms = (process_cpu_seconds() - cpu0) * 1e3 / a.frames as f64;
             for _ in 0..a.frames {
                 let t = Instant::now();
                 let f = frame(&resident, &params)??;
@@ -194,7 +220,7 @@ pub fn run(a: Args) -> Result<()> {
             encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
             let fps = a.frames as f64 / t.elapsed().as_secs_f64();
             println!(
-                "| {name} | {mode_name} | {} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1e} |",
+                "| {name} | {mode_name} | {} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} |",
                 material.report.total.bytes + resident.2.bytes,
                 percentile(&mut render, 0.5),
                 percentile(&mut render, 0.9),

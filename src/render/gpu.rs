@@ -196,6 +196,28 @@ struct ShadowMaps {
     texture: wgpu::Texture,
 }
 
+/// How many sampled directions a lookup blends.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Taps {
+    /// Bilinear between the four nearest samples: the formulas of
+    /// [`crate::compress::eval`] (the default, and what the tests check).
+    #[default]
+    Bilinear,
+    /// The sample of largest bilinear weight only: a quarter of the
+    /// fetches, at the error `srtf bench render` reports.
+    Nearest,
+}
+
+/// The lookups' taps, per direction (a renderer variant).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Interpolation {
+    /// Between sampled view directions.
+    pub views: Taps,
+    /// Between sampled light directions (local mode).
+    pub lights: Taps,
+}
+
 /// The pipelines, built once per device; frames of any size and object.
 pub struct Renderer {
     raster: wgpu::RenderPipeline,
@@ -276,8 +298,13 @@ const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
 impl Renderer {
-    /// Compiles the shaders and builds the pipelines.
+    /// Compiles the shaders and builds the pipelines (bilinear lookups).
     pub fn new(device: &wgpu::Device) -> Result<Renderer, RenderError> {
+        Renderer::with_interpolation(device, Interpolation::default())
+    }
+
+    /// [`Renderer::new`] with the given lookup variant.
+    pub fn with_interpolation(device: &wgpu::Device, interpolation: Interpolation) -> Result<Renderer, RenderError> {
         use wgpu::ShaderStages as S;
         let layout = |label: &str, e: &[wgpu::BindGroupLayoutEntry]| {
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: e })
@@ -389,19 +416,25 @@ impl Renderer {
             multiview_mask: None,
             cache: None,
         });
-        let compute = |file: &str, label: &str, groups: &[&wgpu::BindGroupLayout]| -> Result<_, RenderError> {
+        let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
+        let constants = [("VIEW_TAPS", taps(interpolation.views)), ("LIGHT_TAPS", taps(interpolation.lights))];
+        let compute = |file: &str,
+                       label: &str,
+                       groups: &[&wgpu::BindGroupLayout],
+                       constants: &[(&str, f64)]|
+         -> Result<_, RenderError> {
             let module = shaders::module(device, file)?;
             Ok(device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(label),
                 layout: Some(&pipeline_layout(label, groups)),
                 module: &module,
                 entry_point: Some("cs_main"),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
                 cache: None,
             }))
         };
-        let vertex = compute("render/vertex.wgsl", "srtf vertex pass", &[&vertex_layout])?;
-        let resolve = compute("render/resolve.wgsl", "srtf resolve", &[&resolve_layout, &material_layout])?;
+        let vertex = compute("render/vertex.wgsl", "srtf vertex pass", &[&vertex_layout], &[])?;
+        let resolve = compute("render/resolve.wgsl", "srtf resolve", &[&resolve_layout, &material_layout], &constants)?;
         Ok(Renderer {
             raster,
             shadow,
@@ -486,6 +519,12 @@ impl Renderer {
         let mesh = &o.mesh;
         let nv = mesh.positions.len();
         let (cb, tb) = (o.core_bands(), o.transfer_bands());
+        if cb > 8 || tb > 8 {
+            return Err(invalid(
+                "object",
+                format!("the renderer takes at most 8 SH bands, the object has {cb} and {tb}"),
+            ));
+        }
         if o.core_radiance.len() != nv * cb * cb * 3 || o.transfer.len() != nv * (tb * tb).pow(2) {
             return Err(invalid("object", "per-vertex arrays do not match the vertex count"));
         }
