@@ -254,3 +254,20 @@ fn shadow_map_agrees_with_shadow_rays() {
         shadowed.rel_rms
     );
 }
+
+/// Any width and height: rows of an odd width are not multiples of the
+/// 256-byte copy alignment, so the readback must drop each row's padding.
+#[test]
+fn odd_frame_sizes_read_back_right() {
+    let Some(gpu) = gpu() else { return };
+    for (w, h) in [(77, 31), (1, 1), (33, 130)] {
+        let mut params = FrameParams::local(camera(), w, h, sun());
+        params.shadows = false;
+        let c = compare(&gpu, compressed(Quant::Fixed(Format::F16)), params);
+        eprintln!("{w}x{h}: rel RMS {:.2e} over {} pixels", c.rel_rms, c.pixels);
+        if w * h > 1 {
+            assert!(c.pixels > 100, "{w}x{h}: too few pixels compared ({})", c.pixels);
+            assert!(c.rel_rms <= 1e-3, "{w}x{h}: GPU vs CPU relative RMS {}", c.rel_rms);
+        }
+    }
+}
