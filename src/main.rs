@@ -24,6 +24,8 @@ enum Command {
     Object(Box<cli::object::Args>),
     /// One real-time frame of a scene document (GPU renderer), PNG or EXR.
     Render(Box<cli::render::Args>),
+    /// Two EXR images: mean ratio and relative RMS per channel.
+    Compare(cli::compare::Args),
     /// The HTTP service: REST API, precompute jobs, frames, browser client.
     Serve(Box<cli::serve::Args>),
 }
@@ -48,6 +50,7 @@ fn main() -> anyhow::Result<()> {
         Command::Reference(a) => cli::reference::run(a),
         Command::Object(a) => cli::object::run(*a),
         Command::Render(a) => cli::render::run(*a),
+        Command::Compare(a) => cli::compare::run(a),
         Command::Serve(a) => cli::serve::run(*a),
         Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
         Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),

@@ -273,6 +273,9 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     if cam.half.z < 0.5 {
         to_eye = normalize(cam.origin.xyz - p);
     }
+    if cam.shade_view.w > 0.5 {
+        to_eye = cam.shade_view.xyz;
+    }
     var wv = to_local(frame_l, to_eye);
     wv.z = max(wv.z, 1e-3);
     var views = hemisphere_lookup(normalize(wv), material.grid.z, false);

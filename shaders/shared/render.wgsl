@@ -26,6 +26,9 @@ struct Camera {
     half: vec4<f32>,
     // x: near, y: far (mm along forward), for the depth buffer only.
     depth: vec4<f32>,
+    // xyz: the direction towards the eye used for shading when w is 1
+    // (`FrameParams::shade_view`); otherwise the camera's own.
+    shade_view: vec4<f32>,
 }
 
 // An orthographic light view for its shadow map.

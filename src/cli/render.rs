@@ -130,16 +130,20 @@ pub fn run(a: Args) -> Result<()> {
         None if slab => (material.texels[0] as u32, material.texels[1] as u32),
         None => bail!("image: a mesh render needs an image size"),
     };
+    let mut shade_view = None;
     let camera = if slab {
         let CameraSpec::Orthographic { direction, .. } = scene.camera else {
             bail!("camera: the slab takes an orthographic camera");
         };
         let tile = material.tile_mm;
-        // One tile at the origin's corner: uv [0, tile] is world x in [0, tx], z in [-ty, 0].
+        shade_view = Some(DVec3::from_array(direction));
+        // One tile at the origin's corner, seen from straight above (texture
+        // space, as `srtf reference` lays out a slab), shaded for the
+        // document's view direction: uv [0, tile] is world x in [0, tx], z in [-ty, 0].
         MeshCamera::Orthographic {
             centre: DVec3::new(0.5 * tile[0], 0.0, -0.5 * tile[1]),
-            towards_camera: DVec3::from_array(direction),
-            up: if direction[1].abs() > 0.999 { DVec3::NEG_Z } else { DVec3::Y },
+            towards_camera: DVec3::Y,
+            up: DVec3::NEG_Z,
             view_height: tile[1],
         }
     } else {
@@ -175,6 +179,7 @@ pub fn run(a: Args) -> Result<()> {
         environment,
         shadows: scene.gpu.shadows,
         shadow_map: scene.gpu.shadow_map,
+        shade_view,
     };
     let t3 = Instant::now();
     let (image, how) = if a.cpu {

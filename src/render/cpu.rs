@@ -76,7 +76,8 @@ pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams)
                     let e = f - f.round();
                     e.abs() < 1e-3
                 });
-            let mut wv = x.to_local(-d.as_vec3());
+            let to_eye = params.shade_view.map_or(-d, |v| v.normalize());
+            let mut wv = x.to_local(to_eye.as_vec3());
             wv.z = wv.z.max(1e-3);
             let wv = wv.normalize().as_dvec3();
             let fcore = material.eval_core(x.texel, wv);

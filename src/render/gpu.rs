@@ -55,6 +55,7 @@ struct CameraU {
     forward: [f32; 4],
     half: [f32; 4],
     depth: [f32; 4],
+    shade_view: [f32; 4],
 }
 
 #[repr(C)]
@@ -682,6 +683,10 @@ impl Renderer {
             forward: v4(forward, 0.0),
             half: [half[0] as f32, half[1] as f32, if rays.is_orthographic() { 1.0 } else { 0.0 }, 0.0],
             depth: [near as f32, far as f32, 0.0, 0.0],
+            shade_view: match params.shade_view {
+                Some(d) => v4(d.normalize(), 1.0),
+                None => [0.0; 4],
+            },
         };
         let local = params.mode == Mode::Local;
         let shadows = local && params.shadows;

@@ -99,6 +99,11 @@ pub struct FrameParams {
     pub shadows: bool,
     /// Side of each light's shadow map, texels.
     pub shadow_map: u32,
+    /// Shade every pixel as if seen from this world direction (towards the
+    /// eye) instead of the camera's: with an orthographic camera straight
+    /// above a slab this lays the frame out in texture space, the image
+    /// `srtf reference` makes of a slab for any view direction.
+    pub shade_view: Option<DVec3>,
 }
 
 impl FrameParams {
@@ -113,6 +118,7 @@ impl FrameParams {
             environment: None,
             shadows: true,
             shadow_map: 2048,
+            shade_view: None,
         }
     }
 
@@ -154,6 +160,11 @@ impl FrameParams {
                     }
                 }
             },
+        }
+        if let Some(v) = self.shade_view
+            && !(v.is_finite() && v.length() > 1e-12)
+        {
+            return Err(invalid("shade_view", "must be non-zero and finite"));
         }
         if self.shadows && !(16..=8192).contains(&self.shadow_map) {
             return Err(invalid("shadow_map", format!("must be within 16..=8192 texels, got {}", self.shadow_map)));
