@@ -6,7 +6,7 @@
 // deferred to `resolve.wgsl`, so each covered pixel is shaded once.
 #import shared/render.wgsl
 
-@group(0) @binding(0) var<uniform> frame: Frame;
+@group(0) @binding(0) var<storage, read> frame: Frame;
 @group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
 @group(0) @binding(2) var<storage, read> indices: array<u32>;
 
@@ -45,7 +45,7 @@ fn fs_main(in: VsOut, @builtin(front_facing) front: bool) -> FsOut {
 struct ShadowPass {
     light: vec4<u32>,
 }
-@group(1) @binding(0) var<uniform> shadow_pass: ShadowPass;
+@group(1) @binding(0) var<storage, read> shadow_pass: ShadowPass;
 
 @vertex
 fn vs_shadow(@builtin(vertex_index) vi: u32) -> @builtin(position) vec4<f32> {

@@ -11,7 +11,7 @@
 // rasteriser a buffer load is far cheaper than a texture fetch.
 #import shared/render.wgsl
 
-@group(0) @binding(0) var<uniform> frame: Frame;
+@group(0) @binding(0) var<storage, read> frame: Frame;
 @group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
 @group(0) @binding(2) var<storage, read> indices: array<u32>;
 @group(0) @binding(3) var<storage, read> shading: array<vec4<f32>>;
@@ -20,13 +20,15 @@
 @group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
 @group(0) @binding(7) var output: texture_storage_2d<rgba32float, write>;
 
-@group(1) @binding(0) var<uniform> material: Material;
+@group(1) @binding(0) var<storage, read> material: Material;
 @group(1) @binding(1) var<storage, read> maps: array<u32>;
 @group(1) @binding(2) var<storage, read> weights: array<u32>;
 @group(1) @binding(3) var<storage, read> shell_sh: array<u32>;
 @group(1) @binding(4) var<storage, read> core_maps: array<u32>;
-// (scale, offset) pairs as f32 bits, then the view-group table.
+// The view-group table.
 @group(1) @binding(5) var<storage, read> ptable: array<u32>;
+// Per RGBA layer of each array, its four maps' scales then their offsets.
+@group(1) @binding(6) var<storage, read> layer_params: array<vec4<f32>>;
 
 // Taps of the bilinear lookups between sampled directions: 4 (bilinear,
 // the formulas of `srtf::compress::eval`) or 1 (the sample of largest
@@ -146,19 +148,21 @@ fn fetch_core(t: u32) -> vec4<f32> {
     }
 }
 
-// (scale, offset) of map `m` of the array whose pairs start at word `base`.
-fn param(base: u32, m: u32) -> vec2<f32> {
-    return vec2<f32>(bitcast<f32>(ptable[base + 2u * m]), bitcast<f32>(ptable[base + 2u * m + 1u]));
+// Scales and offsets of the four maps in RGBA layer `layer` of the array
+// whose entries start at `base` (in `layer_params`).
+fn scales(base: u32, layer: u32) -> vec4<f32> {
+    return layer_params[base + 2u * layer];
 }
 
-// f_core(t, view sample v), RGB.
+fn offsets(base: u32, layer: u32) -> vec4<f32> {
+    return layer_params[base + 2u * layer + 1u];
+}
+
+// f_core(t, view sample v), RGB (one layer per view).
 fn core_at(texel: u32, v: u32) -> vec3<f32> {
     let nt = material.grid.x * material.grid.y;
-    let code = fetch_core(v * nt + texel).xyz;
-    let p0 = param(material.params.w, v * 3u);
-    let p1 = param(material.params.w, v * 3u + 1u);
-    let p2 = param(material.params.w, v * 3u + 2u);
-    return vec3<f32>(p0.y + p0.x * code.x, p1.y + p1.x * code.y, p2.y + p2.x * code.z);
+    let code = fetch_core(v * nt + texel);
+    return (offsets(material.params.w, v) + scales(material.params.w, v) * code).xyz;
 }
 
 // The local shell term at view sample v for the light lookup `ls`:
@@ -184,11 +188,11 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
                 acc += a * fetch_weights(layer + ls.samples[c]);
             }
         }
+        let w4 = offsets(material.params.y, v * wl + q) * wsum + scales(material.params.y, v * wl + q) * acc;
         for (var lane = 0u; lane < 4u; lane++) {
             let s = q * 4u + lane;
             if s < ws {
-                let p = param(material.params.y, v * ws + s);
-                w[s] = p.y * wsum + p.x * acc[lane];
+                w[s] = w4[lane];
             }
         }
     }
@@ -199,11 +203,11 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
     let ml = (ms + 3u) / 4u;
     for (var q = 0u; q < ml; q++) {
         let code = fetch_maps((g * ml + q) * nt + texel);
+        let e4 = offsets(material.params.x, g * ml + q) + scales(material.params.x, g * ml + q) * code;
         for (var lane = 0u; lane < 4u; lane++) {
             let s = q * 4u + lane;
             if s < ms {
-                let p = param(material.params.x, g * ms + s);
-                e[s] = p.y + p.x * code[lane];
+                e[s] = e4[lane];
             }
         }
     }
@@ -327,15 +331,15 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
             var acc = vec3<f32>(0.0);
             for (var q = 0u; q < sl; q++) {
                 let code = fetch_sh((v * sl + q) * nt + texel);
+                let val = offsets(material.params.z, v * sl + q) + scales(material.params.z, v * sl + q) * code;
                 for (var lane = 0u; lane < 4u; lane++) {
                     let s = q * 4u + lane;
                     let i = s / 3u;
                     if s < ss && i < nb {
                         let ch = s % 3u;
-                        let pr = param(material.params.z, v * ss + s);
                         let li = shading[i0 * stride + i][ch] * b.x + shading[i1 * stride + i][ch] * b.y
                             + shading[i2 * stride + i][ch] * b.z;
-                        acc[ch] += (pr.y + pr.x * code[lane]) * li;
+                        acc[ch] += val[lane] * li;
                     }
                 }
             }

@@ -10,7 +10,7 @@
 // light vector `M_T L` (one RGB per local coefficient).
 #import shared/render.wgsl
 
-@group(0) @binding(0) var<uniform> frame: Frame;
+@group(0) @binding(0) var<storage, read> frame: Frame;
 // Per vertex, `counts.x` RGB coefficients of L_c.
 @group(0) @binding(1) var<storage, read> core_sh: array<vec4<f32>>;
 // Per vertex, a `t x t` matrix (row: local, column: object frame), t^2 floats.
@@ -20,7 +20,7 @@
 @group(0) @binding(3) var<storage, read> lighting: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> shading: array<vec4<f32>>;
 // x: transfer side t (coefficients per row).
-@group(0) @binding(5) var<uniform> transfer_dims: vec4<u32>;
+@group(0) @binding(5) var<storage, read> transfer_dims: vec4<u32>;
 
 @compute @workgroup_size(64, 1, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {

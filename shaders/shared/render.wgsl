@@ -71,8 +71,8 @@ struct Material {
     terms: vec4<u32>,
     // Formats of maps, weights, shell SH, core.
     formats: vec4<u32>,
-    // Offsets (words into `ptable`) of the (scale, offset) pairs of maps,
-    // weights, shell SH, core.
+    // Offsets (vec4s into `layer_params`) of the per-layer scales and
+    // offsets of maps, weights, shell SH, core.
     params: vec4<u32>,
     // Scalars per unit of maps, weights, shell SH, core.
     scalars: vec4<u32>,

@@ -45,6 +45,10 @@ pub struct Args {
     /// Frames timed per variant.
     #[arg(long, default_value_t = 20)]
     pub frames: usize,
+    /// Turn the camera by this many degrees between timed frames (a served
+    /// stream's frames differ; a benchmark of one repeated frame may hide costs).
+    #[arg(long, default_value_t = 0.0)]
+    pub orbit_deg: f64,
 }
 
 /// CPU time of this process (every thread, the software driver's included),
@@ -191,7 +195,12 @@ pub fn run(a: Args) -> Result<()> {
                 drop(f);
             }
             let cpu_ms = (process_cpu_seconds() - cpu0) * 1e3 / a.frames as f64;
-            for _ in 0..a.frames {
+            for n in 0..a.frames {
+                if a.orbit_deg != 0.0 {
+                    let phi = (n as f64 * a.orbit_deg).to_radians();
+                    let towards = DVec3::new(0.3 * phi.cos() + phi.sin(), 0.5, phi.cos() - 0.3 * phi.sin());
+                    params.camera = framing_camera(&object.mesh, towards, DVec3::Y);
+                }
                 let t = Instant::now();
                 let f = frame(&resident, &params)??;
                 let t1 = Instant::now();

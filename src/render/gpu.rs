@@ -26,6 +26,13 @@
 //!   codes itself and applies each map's scale and offset.
 //! - Targets (visibility, depth, output, staging) are kept per frame size
 //!   and reused.
+//! - **Why no uniform buffers.** Mesa's software driver specialises a
+//!   shader for the values of uniforms that steer its control flow and
+//!   compiles a new variant when they change: with the frame's parameters
+//!   in a uniform buffer, every new camera cost a 1.8 s compile (measured
+//!   with `srtf bench render --orbit-deg 5` and the shader cache off). Every
+//!   parameter therefore sits in a read-only storage buffer, which it does
+//!   not specialise on.
 
 use std::sync::Mutex;
 use std::time::Instant;
@@ -121,7 +128,7 @@ fn format_code(f: Format) -> u32 {
 pub struct GpuMaterial {
     bind_group: wgpu::BindGroup,
     texels: [usize; 2],
-    /// Bytes uploaded (packed arrays and their scale/offset tables).
+    /// Bytes uploaded: packed arrays, per-layer scales and offsets, view groups.
     pub bytes: u64,
     _buffers: Vec<wgpu::Buffer>,
 }
@@ -253,19 +260,6 @@ fn storage(binding: u32, visibility: wgpu::ShaderStages, read_only: bool) -> wgp
     }
 }
 
-fn uniform(binding: u32, visibility: wgpu::ShaderStages) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Uniform,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }
-}
-
 fn texture(
     binding: u32,
     sample_type: wgpu::TextureSampleType,
@@ -310,24 +304,26 @@ impl Renderer {
         let layout = |label: &str, e: &[wgpu::BindGroupLayoutEntry]| {
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: e })
         };
-        let raster_layout =
-            layout("srtf raster", &[uniform(0, S::VERTEX), storage(1, S::VERTEX, true), storage(2, S::VERTEX, true)]);
-        let shadow_layout = layout("srtf shadow pass", &[uniform(0, S::VERTEX)]);
+        let raster_layout = layout(
+            "srtf raster",
+            &[storage(0, S::VERTEX, true), storage(1, S::VERTEX, true), storage(2, S::VERTEX, true)],
+        );
+        let shadow_layout = layout("srtf shadow pass", &[storage(0, S::VERTEX, true)]);
         let vertex_layout = layout(
             "srtf vertex pass",
             &[
-                uniform(0, S::COMPUTE),
+                storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
                 storage(3, S::COMPUTE, true),
                 storage(4, S::COMPUTE, false),
-                uniform(5, S::COMPUTE),
+                storage(5, S::COMPUTE, true),
             ],
         );
         let resolve_layout = layout(
             "srtf resolve",
             &[
-                uniform(0, S::COMPUTE),
+                storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
                 storage(3, S::COMPUTE, true),
@@ -349,12 +345,13 @@ impl Renderer {
         let material_layout = layout(
             "srtf material",
             &[
-                uniform(0, S::COMPUTE),
+                storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
                 storage(3, S::COMPUTE, true),
                 storage(4, S::COMPUTE, true),
                 storage(5, S::COMPUTE, true),
+                storage(6, S::COMPUTE, true),
             ],
         );
         let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
@@ -464,29 +461,40 @@ impl Renderer {
         if m.maps.shape.len() != m.texel_count() || m.weights.shape.len() != m.light_n * m.light_n {
             return Err(invalid("material", "array shapes do not match the material's grid"));
         }
-        // Scale/offset pairs of the four arrays, then the view-group table.
+        // Per RGBA layer of each array: its four maps' scales, then their
+        // offsets (the same numbers as the asset's (scale, offset) pairs,
+        // arranged so that one load serves a layer); then the view groups.
         let arrays = [&m.maps, &m.weights, &m.sh, &m.core];
-        let mut meta: Vec<u32> = Vec::new();
+        let mut layer_params: Vec<[f32; 4]> = Vec::new();
         let mut param_base = [0u32; 4];
         for (i, a) in arrays.iter().enumerate() {
-            param_base[i] = meta.len() as u32;
-            meta.extend(a.params().iter().map(|x| x.to_bits()));
+            param_base[i] = layer_params.len() as u32;
+            let (sc, lpu) = (a.shape.scalars, a.shape.layers_per_unit());
+            for unit in 0..a.shape.units {
+                for q in 0..lpu {
+                    let lane = |v: &[f32], l: usize| {
+                        let s = q * 4 + l;
+                        if s < sc { v[unit * sc + s] } else { 0.0 }
+                    };
+                    layer_params.push(std::array::from_fn(|l| lane(&a.scale, l)));
+                    layer_params.push(std::array::from_fn(|l| lane(&a.offset, l)));
+                }
+            }
         }
-        let groups_base = meta.len() as u32;
-        meta.extend((0..m.view_n * m.view_n).map(|v| m.group_of(v) as u32));
+        let groups: Vec<u32> = (0..m.view_n * m.view_n).map(|v| m.group_of(v) as u32).collect();
         let uniform = MaterialU {
             grid: [m.texels[0] as u32, m.texels[1] as u32, m.view_n as u32, m.light_n as u32],
             terms: [m.k as u32, mc as u32, wc as u32, (m.bands * m.bands) as u32],
             formats: arrays.map(|a| format_code(a.format)),
             params: param_base,
             scalars: arrays.map(|a| a.shape.scalars as u32),
-            misc: [groups_base, 0, 0, 0],
+            misc: [0, 0, 0, 0],
             tile: [m.tile_mm[0] as f32, m.tile_mm[1] as f32, 0.0, 0.0],
         };
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf material"),
             contents: bytemuck::bytes_of(&uniform),
-            usage: wgpu::BufferUsages::UNIFORM,
+            usage: wgpu::BufferUsages::STORAGE,
         });
         let none = wgpu::BufferUsages::empty();
         let bufs: Vec<wgpu::Buffer> = ["shell maps", "shell weights", "shell sh", "core"]
@@ -494,7 +502,8 @@ impl Renderer {
             .zip(arrays)
             .map(|(label, a)| storage_buffer(device, label, &a.texels, none))
             .collect();
-        let meta_buf = storage_buffer(device, "material params", bytemuck::cast_slice(&meta), none);
+        let meta_buf = storage_buffer(device, "material view groups", bytemuck::cast_slice(&groups), none);
+        let params_buf = storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none);
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf material"),
             layout: &self.material_layout,
@@ -505,12 +514,18 @@ impl Renderer {
                 bufs[2].as_entire_binding(),
                 bufs[3].as_entire_binding(),
                 meta_buf.as_entire_binding(),
+                params_buf.as_entire_binding(),
             ]),
         });
-        let bytes = arrays.iter().map(|a| a.bytes() as u64).sum();
+        // What the GPU holds: the packed codes, the per-layer scales and
+        // offsets (the asset's 8 bytes per map, padded to whole layers: the
+        // core's 3 maps take a 4-lane layer) and the view-group table.
+        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>()
+            + (layer_params.len() * 16 + groups.len() * 4) as u64;
         let mut buffers = bufs;
         buffers.push(ubuf);
         buffers.push(meta_buf);
+        buffers.push(params_buf);
         Ok(GpuMaterial { bind_group, texels: m.texels, bytes, _buffers: buffers })
     }
 
@@ -557,7 +572,7 @@ impl Renderer {
         let dims = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf transfer dims"),
             contents: bytemuck::bytes_of(&[(tb * tb) as u32, 0, 0, 0]),
-            usage: wgpu::BufferUsages::UNIFORM,
+            usage: wgpu::BufferUsages::STORAGE,
         });
         let stride = MAX_LIGHTS.max(tb * tb + 1);
         let shading = device.create_buffer(&wgpu::BufferDescriptor {
@@ -738,7 +753,7 @@ impl Renderer {
         let frame_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf frame"),
             contents: bytemuck::bytes_of(&frame),
-            usage: wgpu::BufferUsages::UNIFORM,
+            usage: wgpu::BufferUsages::STORAGE,
         });
         let lighting_buf =
             storage_buffer(device, "srtf lighting", bytemuck::cast_slice(&lighting), wgpu::BufferUsages::empty());
@@ -792,7 +807,7 @@ impl Renderer {
             let pass_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("srtf shadow pass"),
                 contents: bytemuck::bytes_of(&[l, 0u32, 0, 0]),
-                usage: wgpu::BufferUsages::UNIFORM,
+                usage: wgpu::BufferUsages::STORAGE,
             });
             let pass_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("srtf shadow pass"),
