@@ -38,6 +38,8 @@ enum BenchCommand {
     Object(cli::bench_object::Args),
     /// The GPU renderer: frame time split into render, readback and encode.
     Render(cli::bench_render::Args),
+    /// The service's frame stream: frames/s, latency and memory for 1, 4, 16 clients.
+    Serve(cli::bench_serve::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -55,5 +57,6 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Precompute(a)) => cli::bench::run(a),
         Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),
         Command::Bench(BenchCommand::Render(a)) => cli::bench_render::run(a),
+        Command::Bench(BenchCommand::Serve(a)) => cli::bench_serve::run(a),
     }
 }

@@ -2,6 +2,7 @@
 pub mod bench;
 pub mod bench_object;
 pub mod bench_render;
+pub mod bench_serve;
 pub mod compare;
 pub mod object;
 pub mod precompute;

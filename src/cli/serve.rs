@@ -1,4 +1,12 @@
 //! `srtf serve`: the HTTP service, with the built-in demo seeded at first start.
+//!
+//! The first line printed is the address (`srtf serving on http://HOST:PORT
+//! ...`). At the first start on a data directory the demo is queued as
+//! ordinary jobs ([`demo_stages`]): a quick jade material and its torus
+//! first, so that the browser client at the address shows a translucent
+//! object about a minute after start on two cores (the page shows the
+//! jobs' progress meanwhile), then the README's budget, whose torus the
+//! client switches to when it is done (unless an object was picked).
 
 use anyhow::{Context, Result};
 use srtf::service::jobs::{JobSpec, JobState, MeshSource, Submitted};
@@ -29,9 +37,33 @@ pub struct Args {
     /// Frames rendered at once.
     #[arg(long, default_value_t = 2)]
     pub renders: usize,
-    /// Do not seed the demo (jade material, jade torus over marble).
+    /// Do not seed the demo (jade materials, jade tori over marble: a quick
+    /// preview first, then the README's budget).
     #[arg(long)]
     pub no_demo: bool,
+    /// Which renderer serves frames: auto (the GPU if an adapter is found,
+    /// else the CPU twin with a warning), gpu (fail without one) or cpu.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "gpu", "cpu"])]
+    pub renderer: String,
+    /// GPU memory budget for resident materials and objects, MiB
+    /// (least recently used are evicted beyond it).
+    #[arg(long, default_value_t = 1024)]
+    pub gpu_memory_mb: u64,
+    /// Frames waiting for the GPU at most (503 with Retry-After beyond).
+    #[arg(long, default_value_t = 8)]
+    pub gpu_queue: usize,
+    /// Bearer token every mutating call (POST) must carry; default: the
+    /// environment variable SRTF_TOKEN; none: open.
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Allow cross-origin calls from this origin (exact, e.g.
+    /// https://example.org, or *).
+    #[arg(long)]
+    pub cors_origin: Option<String>,
+    /// Longest time to answer an ordinary request, seconds (the event and
+    /// frame streams are exempt).
+    #[arg(long, default_value_t = 120)]
+    pub request_timeout_s: u64,
     /// Threads of the precompute and render pool (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -40,10 +72,23 @@ pub struct Args {
 /// Marker written once the demo's jobs are submitted.
 const DEMO_MARKER: &str = "demo-seeded";
 
-/// Queues the demo as ordinary jobs: the jade preset at the README's small
-/// budget (2000 photons), then a jade torus over a marble core. Runs on
-/// its own thread; idempotent (deterministic job keys), and skipped once
-/// the marker file exists.
+/// The demo's materials, in order: a quick preview (32 x 32 texels, 6 x 6
+/// directions, 600 photons per light: about 15 s, and its torus about as
+/// long again, on two loaded cores, so a translucent object shows within a
+/// minute of the first start), then the README's budget (2000 photons per
+/// light over the default 64 x 64 texels and 8 x 8 directions: about 4
+/// minutes there), whose torus the client then shows instead.
+fn demo_stages() -> [(&'static str, srtf::transport::Settings); 2] {
+    let d = srtf::transport::Settings::default();
+    let quick =
+        srtf::transport::Settings { texels: [32, 32], view_n: 6, light_n: 6, photons: 600, light_group: 36, ..d };
+    [("quick preview", quick), ("demo", srtf::transport::Settings { photons: 2000, ..d })]
+}
+
+/// Queues the demo as ordinary jobs: for each of [`demo_stages`], the jade
+/// preset's material, then a jade torus over a marble core made of it.
+/// Runs on its own thread; idempotent (deterministic job keys), and
+/// skipped once the marker file exists.
 fn seed_demo(service: Service) {
     let st = &service.state;
     let marker = st.store.dir().join(DEMO_MARKER);
@@ -58,31 +103,37 @@ fn seed_demo(service: Service) {
         let params =
             serde_json::json!({"source": "preset", "preset": spec, "dims": vol.dims, "voxel_size_mm": vol.voxel_size});
         let v = st.store.put(AssetKind::Volume, &bytes, "jade (demo)", params)?;
-        let settings = srtf::transport::Settings { photons: 2000, ..Default::default() };
-        let job = match st.jobs.submit(JobSpec::Material { volume: v.id, settings }, "jade (demo)")? {
-            Submitted::Existing(j) | Submitted::Pending(j) => j.record.id,
-        };
-        tracing::info!(job = %job, "demo: jade material queued");
-        let material = loop {
-            let Some(j) = st.jobs.get(&job)? else { anyhow::bail!("demo job vanished") };
-            match j.record.state {
-                JobState::Done => break j.record.result.get("material").cloned().context("demo material result")?,
-                JobState::Failed | JobState::Cancelled => {
-                    anyhow::bail!("the demo material job ended {:?}: {:?}", j.record.state, j.record.error)
+        for (label, settings) in demo_stages() {
+            let job = match st
+                .jobs
+                .submit(JobSpec::Material { volume: v.id.clone(), settings }, &format!("jade ({label})"))?
+            {
+                Submitted::Existing(j) | Submitted::Pending(j) => j.record.id,
+            };
+            tracing::info!(job = %job, "demo: jade material ({label}) queued");
+            let material = loop {
+                let Some(j) = st.jobs.get(&job)? else { anyhow::bail!("demo job vanished") };
+                match j.record.state {
+                    JobState::Done => {
+                        break j.record.result.get("material").cloned().context("demo material result")?;
+                    }
+                    JobState::Failed | JobState::Cancelled => {
+                        anyhow::bail!("the demo material job ended {:?}: {:?}", j.record.state, j.record.error)
+                    }
+                    _ if !st.ready.load(std::sync::atomic::Ordering::Relaxed) => return Ok(()),
+                    _ => std::thread::sleep(Duration::from_millis(500)),
                 }
-                _ if !st.ready.load(std::sync::atomic::Ordering::Relaxed) => return Ok(()),
-                _ => std::thread::sleep(Duration::from_millis(500)),
-            }
-        };
-        let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).context("marble core")?;
-        let spec = JobSpec::Object {
-            mesh: MeshSource::Builtin("torus".into()),
-            material,
-            core,
-            settings: srtf::object::ObjectSettings::default(),
-        };
-        st.jobs.submit(spec, "jade torus (demo)")?;
-        tracing::info!("demo: jade torus queued");
+            };
+            let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).context("marble core")?;
+            let spec = JobSpec::Object {
+                mesh: MeshSource::Builtin("torus".into()),
+                material,
+                core,
+                settings: srtf::object::ObjectSettings::default(),
+            };
+            st.jobs.submit(spec, &format!("jade torus ({label})"))?;
+            tracing::info!("demo: jade torus ({label}) queued");
+        }
         std::fs::write(&marker, b"the demo jobs were submitted\n")?;
         Ok(())
     };
@@ -101,6 +152,16 @@ pub fn run(a: Args) -> Result<()> {
     config.queue_capacity = a.queue.max(1);
     config.max_body_bytes = a.max_body_mib.max(1) << 20;
     config.max_concurrent_renders = a.renders.max(1);
+    config.renderer = match a.renderer.as_str() {
+        "gpu" => srtf::service::RendererChoice::Gpu,
+        "cpu" => srtf::service::RendererChoice::Cpu,
+        _ => srtf::service::RendererChoice::Auto,
+    };
+    config.gpu_memory_bytes = a.gpu_memory_mb.max(1) << 20;
+    config.gpu_queue = a.gpu_queue.max(1);
+    config.token = a.token.clone().or_else(|| std::env::var("SRTF_TOKEN").ok()).filter(|t| !t.is_empty());
+    config.cors_origin = a.cors_origin.clone();
+    config.request_timeout = Duration::from_secs(a.request_timeout_s.max(1));
     let service = Service::start(config).with_context(|| format!("opening the data directory {}", a.data.display()))?;
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the async runtime")?;
     rt.block_on(async move {
@@ -108,6 +169,9 @@ pub fn run(a: Args) -> Result<()> {
             tokio::net::TcpListener::bind(&a.addr).await.with_context(|| format!("listening on {}", a.addr))?;
         let addr = listener.local_addr()?;
         println!("srtf serving on http://{addr} (data in {})", a.data.display());
+        if !a.no_demo && !a.data.join(DEMO_MARKER).exists() {
+            println!("open it in a browser: the demo's first jade torus appears in about a minute, a better one later");
+        }
         std::io::stdout().flush().ok();
         if !a.no_demo {
             let s = service.clone();

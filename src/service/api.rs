@@ -10,13 +10,13 @@
 
 use std::convert::Infallible;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::{BytesRejection, QueryRejection};
 use axum::extract::{Path, Query, State};
-use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
+use axum::http::{HeaderMap, HeaderName, HeaderValue, Method, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{MethodRouter, get, post};
@@ -25,8 +25,9 @@ use serde_json::{Value, json};
 
 use super::AppState;
 use super::error::ApiError;
+use super::frames::blocking;
 use super::jobs::{CancelError, JobSpec, JobView, MeshSource, SubmitError, Submitted};
-use super::render::{Format, FrameParams, Light, Mode, Projection, RenderError, encode_exr, encode_png, normalize};
+use super::render::{Format, FrameParams, Light, Mode, Projection, normalize};
 use super::store::{AssetKind, AssetRecord, content_id, is_id};
 
 type S = Arc<AppState>;
@@ -63,16 +64,13 @@ pub fn routes() -> Vec<(Method, &'static str, MethodRouter<S>)> {
         (Method::GET, "/v1/objects", get(|s, q| list(s, q, AssetKind::Object))),
         (Method::GET, "/v1/objects/{id}", get(|s, p| one(s, p, AssetKind::Object))),
         (Method::GET, "/v1/objects/{id}/frame", get(frame)),
+        (Method::POST, "/v1/objects/{id}/frame", post(frame_post)),
+        (Method::GET, "/v1/stream", get(super::stream::stream)),
         (Method::GET, "/v1/jobs", get(list_jobs)),
         (Method::GET, "/v1/jobs/{id}", get(get_job)),
         (Method::POST, "/v1/jobs/{id}/cancel", post(cancel_job)),
         (Method::GET, "/v1/jobs/{id}/events", get(job_events)),
     ]
-}
-
-/// Runs blocking work off the async threads.
-async fn blocking<T: Send + 'static>(f: impl FnOnce() -> ApiResult<T> + Send + 'static) -> ApiResult<T> {
-    tokio::task::spawn_blocking(f).await.map_err(ApiError::internal)?
 }
 
 /// Maps a body rejection (too large, unreadable) to a problem.
@@ -208,7 +206,14 @@ async fn healthz() -> Json<Value> {
 
 async fn readyz(State(s): State<S>) -> Response {
     if s.ready.load(std::sync::atomic::Ordering::Relaxed) {
-        Json(json!({"status": "ready", "queued": s.jobs.queue_depth()})).into_response()
+        Json(json!({
+            "status": "ready",
+            "queued": s.jobs.queue_depth(),
+            "renderer": s.renderer.name(),
+            "adapter": s.renderer.describe(),
+            "gpu_resident_bytes": s.renderer.resident_bytes(),
+        }))
+        .into_response()
     } else {
         ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "not_ready", "starting or shutting down")
             .retry_after(1)
@@ -715,6 +720,7 @@ async fn job_events(
 pub fn frame_params(q: &[(String, String)], cfg: &super::Config) -> ApiResult<(FrameParams, Option<Format>)> {
     let mut p = FrameParams::default();
     let (mut format, mut lights, mut env, mut mode) = (None, Vec::new(), None, None);
+    let (mut yaw, mut window) = (None, None);
     let (mut distance, mut fov, mut view_height) = (None, None, None);
     let bad = |k: &str, m: String| ApiError::bad_request("invalid_parameter", format!("{k}: {m}")).field(k);
     for (k, v) in q {
@@ -727,7 +733,34 @@ pub fn frame_params(q: &[(String, String)], cfg: &super::Config) -> ApiResult<(F
             "fov" => fov = Some(finite(k, v)?),
             "view_height" => view_height = Some(finite(k, v)?),
             "exposure" => p.exposure = finite(k, v)? as f32,
-            "ss" => p.supersample = parse(k, v)?,
+            "shadows" => {
+                p.shadows = match v.as_str() {
+                    "1" | "true" | "on" => true,
+                    "0" | "false" | "off" => false,
+                    _ => return Err(bad(k, "1/true/on or 0/false/off".into())),
+                }
+            }
+            "yaw" => yaw = Some(finite(k, v)?),
+            "pan" => match numbers(k, v)?.as_slice() {
+                [x, y] if x.abs() <= 100.0 && y.abs() <= 100.0 => p.pan = [*x, *y],
+                _ => return Err(bad(k, "x,y in view heights, each within [-100, 100]".into())),
+            },
+            "magnify" => {
+                p.magnify = finite(k, v)?;
+                if !(0.01..=100.0).contains(&p.magnify) {
+                    return Err(bad(k, "must be within [0.01, 100]".into()));
+                }
+            }
+            "window" => {
+                window = Some(match v.as_str() {
+                    "sinc4" => crate::envmap::WindowSpec::Sinc4,
+                    "none" => crate::envmap::WindowSpec::None,
+                    _ => match v.strip_prefix("laplacian:").map(|l| finite(k, l)) {
+                        Some(Ok(lambda)) if lambda >= 0.0 => crate::envmap::WindowSpec::Laplacian { lambda },
+                        _ => return Err(bad(k, "sinc4, none or laplacian:<lambda >= 0>".into())),
+                    },
+                })
+            }
             "mode" => mode = Some(v.clone()),
             "env" | "environment" => env = Some(v.clone()),
             "light" => {
@@ -782,11 +815,8 @@ pub fn frame_params(q: &[(String, String)], cfg: &super::Config) -> ApiResult<(F
     if !(-30.0..=30.0).contains(&p.exposure) {
         return Err(bad("exposure", "must be within [-30, 30] stops".into()));
     }
-    if !(1..=4).contains(&p.supersample) {
-        return Err(bad("ss", "must be within 1..=4".into()));
-    }
-    if lights.len() > 8 {
-        return Err(bad("light", "at most 8 lights".into()));
+    if lights.len() > crate::render::MAX_LIGHTS {
+        return Err(bad("light", format!("at most {} lights", crate::render::MAX_LIGHTS)));
     }
     if !lights.is_empty() {
         p.lights = lights;
@@ -818,12 +848,19 @@ pub fn frame_params(q: &[(String, String)], cfg: &super::Config) -> ApiResult<(F
             if !is_id(&e) {
                 return Err(ApiError::bad_request("invalid_parameter", "env must be an environment id").field("env"));
             }
-            Mode::Environment { environment: e }
+            Mode::Environment {
+                environment: e,
+                yaw_deg: yaw.unwrap_or(0.0),
+                window: window.unwrap_or(crate::envmap::WindowSpec::Sinc4),
+            }
         }
         (Some("environment"), None) => return Err(bad("env", "mode=environment needs env=<environment id>".into())),
         (Some("local"), Some(_)) => return Err(bad("env", "env is only for mode=environment".into())),
         (Some(m), _) => return Err(bad("mode", format!("{m:?}: local or environment"))),
     };
+    if matches!(p.mode, Mode::Local) && (yaw.is_some() || window.is_some()) {
+        return Err(bad(if yaw.is_some() { "yaw" } else { "window" }, "only for mode=environment".into()));
+    }
     Ok((p, format))
 }
 
@@ -843,6 +880,15 @@ fn negotiate(q: Option<Format>, h: &HeaderMap) -> ApiResult<Format> {
     Err(ApiError::new(StatusCode::NOT_ACCEPTABLE, "not_acceptable", "frames are image/png or image/x-exr"))
 }
 
+/// The ETag of a frame: object, renderer, parameters and format.
+fn etag(s: &AppState, id: &str, params: &FrameParams, format: Format) -> ApiResult<String> {
+    let mut h = blake3::Hasher::new();
+    h.update(id.as_bytes());
+    h.update(s.renderer.name().as_bytes());
+    h.update(serde_json::to_string(&(params, format)).map_err(ApiError::internal)?.as_bytes());
+    Ok(format!("\"{}\"", &h.finalize().to_hex()[..32]))
+}
+
 async fn frame(
     State(s): State<S>,
     Path(id): Path<String>,
@@ -855,50 +901,73 @@ async fn frame(
         Some(r) if r.kind == AssetKind::Object => {}
         _ => return Err(ApiError::not_found("object", &id)),
     }
-    if let Mode::Environment { environment } = &params.mode {
+    if let Mode::Environment { environment, .. } = &params.mode {
         reference(&s, AssetKind::Environment, environment, "env")?;
     }
-    let etag = {
-        let mut h = blake3::Hasher::new();
-        h.update(id.as_bytes());
-        h.update(s.renderer.name().as_bytes());
-        h.update(serde_json::to_string(&(&params, format)).map_err(ApiError::internal)?.as_bytes());
-        format!("\"{}\"", &h.finalize().to_hex()[..32])
-    };
+    let etag = etag(&s, &id, &params, format)?;
     let matches = headers.get(header::IF_NONE_MATCH).and_then(|v| v.to_str().ok()).is_some_and(|v| {
         v.split(',').any(|t| t.trim() == etag || t.trim() == "*" || t.trim().trim_start_matches("W/") == etag)
     });
     if matches {
         return Ok((StatusCode::NOT_MODIFIED, [(header::ETAG, etag)]).into_response());
     }
-    let permit = tokio::time::timeout(s.config.render_wait, s.render_slots.clone().acquire_owned())
-        .await
-        .map_err(|_| {
-            ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", "all render slots are busy; retry").retry_after(1)
-        })?
-        .map_err(ApiError::internal)?;
-    let t0 = Instant::now();
-    let s2 = s.clone();
-    let bytes = blocking(move || {
-        let _permit = permit;
-        let loaded = s2.cache.get(&s2.store, &id)?;
-        let img = s2.renderer.render(&loaded.object, &loaded.tables, &params).map_err(|e| match e {
-            RenderError::Unsupported(m) => ApiError::invalid("unsupported_mode", m).field("mode"),
-            RenderError::Invalid { field, message } => ApiError::invalid("invalid_parameter", message).field(field),
-        })?;
-        match format {
-            Format::Png => encode_png(&img, params.exposure),
-            Format::Exr => encode_exr(&img),
-        }
-        .map_err(ApiError::internal)
-    })
-    .await?;
-    s.metrics.frame(if format == Format::Png { "png" } else { "exr" }, t0.elapsed().as_secs_f64());
+    let out = super::frames::render(&s, &id, &params, format).await?;
     let h = [
         (header::CONTENT_TYPE, HeaderValue::from_static(format.mime())),
         (header::ETAG, HeaderValue::from_str(&etag).map_err(ApiError::internal)?),
         (header::CACHE_CONTROL, HeaderValue::from_static("public, max-age=86400")),
         (header::VARY, HeaderValue::from_static("accept")),
+        (HeaderName::from_static("server-timing"), server_timing(&out.times)),
     ];
-    Ok((h, bytes).into_response())
+    Ok((h, out.bytes).into_response())
+}
+
+/// The frame's times as a `Server-Timing` header (ms).
+fn server_timing(t: &super::frames::Times) -> HeaderValue {
+    let v = format!(
+        "prepare;dur={:.2}, render;dur={:.2}, readback;dur={:.2}, encode;dur={:.2}, total;dur={:.2}",
+        t.prepare_ms, t.render_ms, t.readback_ms, t.encode_ms, t.total_ms
+    );
+    HeaderValue::from_str(&v).unwrap_or_else(|_| HeaderValue::from_static("total"))
+}
+
+/// `POST /v1/objects/{id}/frame`: a frame described by a scene document
+/// ([`super::scene_frame`]); the format by `?format=` or `Accept`.
+async fn frame_post(
+    State(s): State<S>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    q: Result<Query<Vec<(String, String)>>, QueryRejection>,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let b = body(b)?;
+    let mut fq = None;
+    for (k, v) in pairs(q)? {
+        match (k.as_str(), v.as_str()) {
+            ("format", "png") => fq = Some(Format::Png),
+            ("format", "exr") => fq = Some(Format::Exr),
+            ("format", _) => {
+                return Err(ApiError::bad_request("invalid_parameter", "format: png or exr").field("format"));
+            }
+            _ => {
+                return Err(
+                    ApiError::bad_request("unknown_parameter", format!("unknown query parameter {k:?}")).field(k)
+                );
+            }
+        }
+    }
+    let format = negotiate(fq, &headers)?;
+    let m = json_object(&headers, &b)?;
+    match s.store.asset(&id)? {
+        Some(r) if r.kind == AssetKind::Object => {}
+        _ => return Err(ApiError::not_found("object", &id)),
+    }
+    let sf = super::scene_frame::parse(&s, m)?;
+    let out = super::frames::render_with(&s, &id, sf.env, sf.exposure, format, sf.build).await?;
+    let h = [
+        (header::CONTENT_TYPE, HeaderValue::from_static(format.mime())),
+        (header::CACHE_CONTROL, HeaderValue::from_static("no-store")),
+        (HeaderName::from_static("server-timing"), server_timing(&out.times)),
+    ];
+    Ok((h, out.bytes).into_response())
 }

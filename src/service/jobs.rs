@@ -478,7 +478,7 @@ fn run_one(inner: &Inner, id: &str) -> Result<(), StoreError> {
     tracing::info!(job = %id, kind = %j.kind, attempt = j.attempts, "job started");
     let ckpt = s.checkpoint_dir(id);
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        work::run(s, &j.inputs, &ckpt, &|f| live.set(f), &live.cancel)
+        work::run(s, &j.inputs, &j.name, &ckpt, &|f| live.set(f), &live.cancel)
     }))
     .unwrap_or_else(|_| Err(work::WorkError::Failed("internal error: the job panicked".into())));
     let seconds = live.started.elapsed().as_secs_f64();

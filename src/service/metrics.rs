@@ -56,6 +56,10 @@ struct Series {
     job_seconds: BTreeMap<String, Histogram>,
     frames: BTreeMap<String, u64>,
     frame_seconds: Histogram,
+    gpu_uploads: BTreeMap<String, u64>,
+    gpu_evictions: u64,
+    renderer: String,
+    stream_dropped: u64,
 }
 
 /// The service's metrics.
@@ -63,6 +67,8 @@ struct Series {
 pub struct Metrics {
     queue_depth: AtomicI64,
     running: AtomicI64,
+    gpu_resident: AtomicI64,
+    gpu_budget: AtomicI64,
     series: Mutex<Series>,
 }
 
@@ -98,6 +104,32 @@ impl Metrics {
         s.frame_seconds.observe(&FRAME_BUCKETS, seconds);
     }
 
+    /// Records the renderer in use (`cpu`, or the GPU adapter) and the GPU budget, bytes.
+    pub fn set_gpu(&self, renderer: &str, budget: u64) {
+        self.series.lock().unwrap().renderer = renderer.to_string();
+        self.gpu_budget.store(budget as i64, Ordering::Relaxed);
+    }
+
+    /// Sets the bytes of assets resident on the GPU.
+    pub fn set_gpu_resident(&self, bytes: u64) {
+        self.gpu_resident.store(bytes as i64, Ordering::Relaxed);
+    }
+
+    /// Counts an upload of an asset (`material` or `object`) to the GPU.
+    pub fn gpu_upload(&self, kind: &str) {
+        *self.series.lock().unwrap().gpu_uploads.entry(kind.to_string()).or_default() += 1;
+    }
+
+    /// Counts an asset evicted from the GPU.
+    pub fn gpu_eviction(&self) {
+        self.series.lock().unwrap().gpu_evictions += 1;
+    }
+
+    /// Counts view requests of the frame stream replaced by newer ones before they were rendered.
+    pub fn stream_dropped(&self, n: u64) {
+        self.series.lock().unwrap().stream_dropped += n;
+    }
+
     /// The text exposition.
     pub fn render(&self) -> String {
         let mut o = String::new();
@@ -121,6 +153,26 @@ impl Metrics {
         o.push_str("# HELP srtf_frame_duration_seconds Frame latency (render and encode).\n");
         o.push_str("# TYPE srtf_frame_duration_seconds histogram\n");
         s.frame_seconds.write(&mut o, "srtf_frame_duration_seconds", "", &FRAME_BUCKETS);
+        o.push_str("# HELP srtf_renderer_info The frame renderer (cpu, or the GPU adapter).\n");
+        o.push_str("# TYPE srtf_renderer_info gauge\n");
+        let name = if s.renderer.is_empty() { "cpu" } else { s.renderer.as_str() };
+        let _ = writeln!(o, "srtf_renderer_info{{renderer=\"{}\"}} 1", name.replace(['"', '\\', '\n'], "_"));
+        o.push_str("# HELP srtf_gpu_resident_bytes Bytes of materials and objects resident on the GPU.\n");
+        o.push_str("# TYPE srtf_gpu_resident_bytes gauge\n");
+        let _ = writeln!(o, "srtf_gpu_resident_bytes {}", self.gpu_resident.load(Ordering::Relaxed));
+        o.push_str("# HELP srtf_gpu_budget_bytes The GPU residency budget.\n# TYPE srtf_gpu_budget_bytes gauge\n");
+        let _ = writeln!(o, "srtf_gpu_budget_bytes {}", self.gpu_budget.load(Ordering::Relaxed));
+        o.push_str("# HELP srtf_gpu_uploads_total Assets uploaded to the GPU, by kind.\n");
+        o.push_str("# TYPE srtf_gpu_uploads_total counter\n");
+        for (k, n) in &s.gpu_uploads {
+            let _ = writeln!(o, "srtf_gpu_uploads_total{{kind=\"{k}\"}} {n}");
+        }
+        o.push_str("# HELP srtf_gpu_evictions_total Assets evicted from the GPU.\n");
+        o.push_str("# TYPE srtf_gpu_evictions_total counter\n");
+        let _ = writeln!(o, "srtf_gpu_evictions_total {}", s.gpu_evictions);
+        o.push_str("# HELP srtf_stream_dropped_total Stream view requests replaced before rendering.\n");
+        o.push_str("# TYPE srtf_stream_dropped_total counter\n");
+        let _ = writeln!(o, "srtf_stream_dropped_total {}", s.stream_dropped);
         o.push_str("# HELP srtf_http_requests_total HTTP requests, by method, route and status.\n");
         o.push_str("# TYPE srtf_http_requests_total counter\n");
         for ((m, r, st), n) in &s.requests {

@@ -9,9 +9,32 @@
 //!   precomputes ([`work`]), every state change persisted.
 //! - [`api`]: the axum handlers under `/v1`, problem documents ([`error`]),
 //!   Server-Sent Events of job progress.
-//! - [`render`]: frames behind the [`render::FrameRenderer`] trait (CPU
-//!   model renderer now; the GPU renderer later) and the PNG/EXR encoders.
+//! - [`render`]: frames behind the [`render::FrameRenderer`] trait and the
+//!   PNG/EXR encoders; [`gpu`]: the GPU renderer behind it, with assets
+//!   resident under a memory budget (least recently used out); [`frames`]:
+//!   decoded objects, environment projections and the one path every frame
+//!   takes (GET, POST and the WebSocket stream).
+//! - [`stream`]: the WebSocket frame stream (newest request wins).
 //! - [`metrics`]: Prometheus text at `/metrics`.
+//! - [`guard`]: the optional bearer token on mutating calls, CORS, and the
+//!   request time limit.
+//!
+//! # Frames
+//! One [`crate::gpu::Gpu`] device thread is started with the service and
+//! its adapter logged; the [`crate::render::gpu::Renderer`] is built on it
+//! once. Compressed materials and objects are uploaded when first rendered
+//! and stay resident under [`Config::gpu_memory_bytes`] (`--gpu-memory-mb`,
+//! default 1024), least recently used evicted first ([`gpu`]); the
+//! resident bytes are the gauge `srtf_gpu_resident_bytes`. Frames are
+//! queued with `try_submit_with` and awaited on a oneshot, so the async
+//! threads never block; a full GPU queue ([`Config::gpu_queue`]) is 503
+//! `gpu_busy` with Retry-After. Without an adapter the service still
+//! starts (under the default [`RendererChoice::Auto`]): it logs a warning
+//! and renders with the CPU twin of the same formulas, in both modes, far
+//! slower; `/readyz` and `srtf_renderer_info` say which renderer serves.
+//! `--renderer gpu` refuses to start without a GPU instead. Environment
+//! maps are projected to SH with the object's transfer bands, the
+//! projection cached per (environment, bands, window, yaw).
 //!
 //! [`Service::start`] opens the store, recovers interrupted jobs and starts
 //! the workers; [`app`] is the router (tests drive it on a real listener);
@@ -36,15 +59,20 @@
 
 pub mod api;
 pub mod error;
+pub mod frames;
+pub mod gpu;
+pub mod guard;
 pub mod jobs;
 pub mod metrics;
 pub mod render;
+pub mod scene_frame;
 pub mod store;
+pub mod stream;
 pub mod work;
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::Router;
@@ -54,10 +82,35 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
 use self::error::ApiError;
+use self::frames::{EnvCache, ObjectCache};
 use self::jobs::{Jobs, JobsConfig};
 use self::metrics::Metrics;
-use self::render::{CpuRenderer, FrameRenderer};
-use self::store::{AssetKind, Store, StoreError};
+use self::render::{CpuTwin, FrameRenderer};
+use self::store::{Store, StoreError};
+
+/// Which renderer serves frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum RendererChoice {
+    /// The GPU when an adapter is found, else the CPU twin with a warning
+    /// (both lighting modes; much slower).
+    #[default]
+    Auto,
+    /// The GPU, or the service does not start.
+    Gpu,
+    /// The CPU twin (the GPU is not started).
+    Cpu,
+}
+
+/// Why the service did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// The store would not open or recover.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// `RendererChoice::Gpu` and the GPU did not start.
+    #[error("the GPU renderer did not start: {0}")]
+    Gpu(String),
+}
 
 /// Configuration of a service instance, with defaults that suit a laptop.
 #[derive(Clone, Debug)]
@@ -91,6 +144,19 @@ pub struct Config {
     pub render_wait: Duration,
     /// Decoded objects kept in memory for rendering.
     pub object_cache: usize,
+    /// Which renderer serves frames.
+    pub renderer: RendererChoice,
+    /// GPU residency budget for materials and objects, bytes.
+    pub gpu_memory_bytes: u64,
+    /// Frames waiting for the GPU at most (503 beyond).
+    pub gpu_queue: usize,
+    /// Bearer token every mutating call must carry (none: open).
+    pub token: Option<String>,
+    /// The origin allowed cross-origin calls (exact, or `*`; none: no CORS).
+    pub cors_origin: Option<String>,
+    /// Longest time to answer an ordinary request (503 `timeout` beyond);
+    /// the event and frame streams are exempt.
+    pub request_timeout: Duration,
 }
 
 impl Config {
@@ -111,50 +177,13 @@ impl Config {
             max_concurrent_renders: 2,
             render_wait: Duration::from_secs(30),
             object_cache: 4,
+            renderer: RendererChoice::Auto,
+            gpu_memory_bytes: 1024 << 20,
+            gpu_queue: 8,
+            token: None,
+            cors_origin: None,
+            request_timeout: Duration::from_secs(120),
         }
-    }
-}
-
-/// A decoded object and its material, ready to render.
-pub struct Loaded {
-    /// The object.
-    pub object: crate::object::ObjectAsset,
-    /// Its material's tables.
-    pub tables: crate::transport::material::Tables,
-}
-
-/// A small least-recently-used cache of decoded objects.
-pub struct ObjectCache {
-    capacity: usize,
-    entries: Mutex<Vec<(String, Arc<Loaded>)>>,
-}
-
-impl ObjectCache {
-    /// The object `id`, decoded (from the cache, or the store).
-    pub fn get(&self, store: &Store, id: &str) -> Result<Arc<Loaded>, ApiError> {
-        {
-            let mut e = self.entries.lock().unwrap();
-            if let Some(i) = e.iter().position(|(k, _)| k == id) {
-                let hit = e.remove(i);
-                let v = hit.1.clone();
-                e.push(hit);
-                return Ok(v);
-            }
-        }
-        let bytes = store.read(AssetKind::Object, id)?;
-        let (object, _) = crate::object::ObjectAsset::decode(&bytes).map_err(ApiError::internal)?;
-        let mb = store.read(AssetKind::Material, &object.header.material_id).map_err(|e| match e {
-            StoreError::Missing(m) => ApiError::internal(format!("object {id}: its material {m} is missing")),
-            e => e.into(),
-        })?;
-        let (tables, _, _) = crate::transport::material::Tables::decode(&mb).map_err(ApiError::internal)?;
-        let v = Arc::new(Loaded { object, tables });
-        let mut e = self.entries.lock().unwrap();
-        e.push((id.to_string(), v.clone()));
-        while e.len() > self.capacity.max(1) {
-            e.remove(0);
-        }
-        Ok(v)
     }
 }
 
@@ -174,6 +203,8 @@ pub struct AppState {
     pub render_slots: Arc<tokio::sync::Semaphore>,
     /// Decoded objects.
     pub cache: ObjectCache,
+    /// Environment maps and their SH projections.
+    pub environments: EnvCache,
     /// Set once recovery is done; cleared at shutdown.
     pub ready: AtomicBool,
     /// Request ids.
@@ -188,16 +219,38 @@ pub struct Service {
 }
 
 impl Service {
-    /// Opens the store, re-queues interrupted jobs and starts the workers,
-    /// with the CPU renderer.
-    pub fn start(config: Config) -> Result<Service, StoreError> {
-        Service::start_with(config, Arc::new(CpuRenderer))
+    /// Opens the store, re-queues interrupted jobs, starts the workers and
+    /// the renderer [`Config::renderer`] names: the GPU (its adapter is
+    /// logged) or, under `Auto` without an adapter, the CPU twin with a
+    /// warning.
+    pub fn start(config: Config) -> Result<Service, StartError> {
+        let metrics = Arc::new(Metrics::default());
+        let renderer: Arc<dyn FrameRenderer> = match config.renderer {
+            RendererChoice::Cpu => Arc::new(CpuTwin),
+            choice => match gpu::GpuFrames::start(config.gpu_queue, config.gpu_memory_bytes, metrics.clone()) {
+                Ok(g) => Arc::new(g),
+                Err(e) if choice == RendererChoice::Gpu => return Err(StartError::Gpu(e)),
+                Err(e) => {
+                    tracing::warn!(
+                        error = %e,
+                        "no GPU renderer: frames come from the CPU twin (same formulas, far slower)"
+                    );
+                    Arc::new(CpuTwin)
+                }
+            },
+        };
+        Service::start_with(config, renderer, metrics)
     }
 
-    /// [`Service::start`] with another renderer.
-    pub fn start_with(config: Config, renderer: Arc<dyn FrameRenderer>) -> Result<Service, StoreError> {
+    /// [`Service::start`] with a given renderer and metrics registry.
+    pub fn start_with(
+        config: Config,
+        renderer: Arc<dyn FrameRenderer>,
+        metrics: Arc<Metrics>,
+    ) -> Result<Service, StartError> {
         let store = Arc::new(Store::open(&config.data)?);
-        let metrics = Arc::new(Metrics::default());
+        let budget = if renderer.describe() == "cpu" { 0 } else { config.gpu_memory_bytes };
+        metrics.set_gpu(&renderer.describe(), budget);
         let jobs = Jobs::start(
             store.clone(),
             JobsConfig { workers: config.workers, queue_capacity: config.queue_capacity },
@@ -205,7 +258,8 @@ impl Service {
         )?;
         let state = Arc::new(AppState {
             render_slots: Arc::new(tokio::sync::Semaphore::new(config.max_concurrent_renders.max(1))),
-            cache: ObjectCache { capacity: config.object_cache, entries: Mutex::new(Vec::new()) },
+            cache: ObjectCache::new(config.object_cache),
+            environments: EnvCache::default(),
             config,
             store,
             jobs,
@@ -236,6 +290,7 @@ pub fn app(service: &Service) -> Router {
             ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "this route does not take that method")
         })
         .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), guard::guard))
         .layer(axum::middleware::from_fn_with_state(state.clone(), observe))
         .with_state(state)
 }

@@ -1,11 +1,16 @@
-//! Frames: the parameters of one view of an object, the renderer behind a
+//! Frames: the parameters of one view of an object, the renderers behind a
 //! small trait, and the PNG and EXR encoders of the response.
 //!
-//! [`FrameRenderer`] is the seam for the GPU renderer: it takes a decoded
-//! object, its material and plain [`FrameParams`], and returns a linear
-//! image. [`CpuRenderer`] implements it with the CPU model renderer
-//! ([`crate::object::render::render`], uncompressed tables); it renders
-//! local (directional) lighting only.
+//! [`FrameRenderer`] is the seam between the HTTP side and the renderers:
+//! it takes a [`Prepared`] frame (the decoded object, its compressed
+//! material and the renderer's [`crate::render::FrameParams`]) and returns
+//! a linear image, asynchronously. Two implement it:
+//! - [`super::gpu::GpuFrames`], the resident GPU renderer on the one device
+//!   thread (the service's default);
+//! - [`CpuTwin`], the CPU twin of the same formulas
+//!   ([`crate::render::cpu::render`], shadow rays instead of shadow maps),
+//!   the fallback when no GPU adapter is found, and the reference of the
+//!   GPU frames in `tests/service_gpu.rs`.
 //!
 //! Camera: an orbit about the centre of the object's bounding box, world
 //! frame (+Y up, mm). The direction *towards* the camera is
@@ -13,14 +18,18 @@
 //! 90 degrees from +X. Orthographic by default (view height 2.2 times the
 //! bounding-sphere radius unless given), perspective when a distance is given.
 
-use glam::{DVec3, Vec3};
+use std::sync::Arc;
+
+use futures_util::future::BoxFuture;
+use glam::DVec3;
 use serde::Serialize;
 
-use crate::image_io::{Image, tone_map};
+use crate::compress::Compressed;
+use crate::envmap::{EnvSh, WindowSpec};
+use crate::image_io::Image;
 use crate::object::ObjectAsset;
 use crate::reference::DirectionalLight;
-use crate::reference::mesh::{MeshCamera, MeshReference};
-use crate::transport::material::Tables;
+use crate::reference::mesh::MeshCamera;
 
 /// How the camera projects.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -55,10 +64,15 @@ pub struct Light {
 pub enum Mode {
     /// Directional lights.
     Local,
-    /// An environment map (by asset id).
+    /// An environment map (by asset id), projected to SH with the object's
+    /// transfer bands.
     Environment {
         /// The environment asset's id.
         environment: String,
+        /// Rotation of the map about world +Y, degrees.
+        yaw_deg: f64,
+        /// SH ringing window.
+        window: WindowSpec,
     },
 }
 
@@ -76,14 +90,19 @@ pub struct FrameParams {
     pub elevation_deg: f64,
     /// Projection.
     pub projection: Projection,
-    /// Directional lights (local mode).
+    /// Directional lights (local mode; 1 to [`crate::render::MAX_LIGHTS`]).
     pub lights: Vec<Light>,
     /// Lighting mode.
     pub mode: Mode,
-    /// Exposure, stops (PNG only: linear times `2^exposure`).
+    /// Exposure, stops (the PNG's tone map and the EXR's scale, `2^exposure`).
     pub exposure: f32,
-    /// Rays per pixel side.
-    pub supersample: usize,
+    /// Shadow the shell term of directional lights (shadow maps on the GPU).
+    pub shadows: bool,
+    /// Shift of the view centre along image right and up, in view heights.
+    pub pan: [f64; 2],
+    /// Magnification: the orthographic view height, or the perspective
+    /// distance, is divided by it.
+    pub magnify: f64,
 }
 
 impl Default for FrameParams {
@@ -97,10 +116,16 @@ impl Default for FrameParams {
             lights: vec![Light { direction: normalize([0.3, 0.8, 0.5]), irradiance: [1.0; 3] }],
             mode: Mode::Local,
             exposure: 0.0,
-            supersample: 1,
+            shadows: true,
+            pan: [0.0; 2],
+            magnify: 1.0,
         }
     }
 }
+
+/// Side of each light's shadow map in served frames, texels (the CLI's
+/// default is 2048; 1024 keeps a software rasteriser's frame time down).
+pub const SHADOW_MAP: u32 = 1024;
 
 /// Normalises a direction (callers check it is non-zero and finite).
 pub fn normalize(v: [f64; 3]) -> [f64; 3] {
@@ -108,13 +133,67 @@ pub fn normalize(v: [f64; 3]) -> [f64; 3] {
     d.to_array()
 }
 
+impl FrameParams {
+    /// The orbit camera for an object bounded by the sphere `(centre, radius)`.
+    pub fn camera(&self, centre: DVec3, radius: f64) -> MeshCamera {
+        let (az, el) = (self.azimuth_deg.to_radians(), self.elevation_deg.to_radians());
+        let towards = DVec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos());
+        // Image up and right (elevation stays within 89 degrees, so +Y is never parallel).
+        let up = (DVec3::Y - towards * towards.y).normalize();
+        let right = up.cross(towards);
+        let shift = |view_height: f64| (right * self.pan[0] + up * self.pan[1]) * view_height;
+        match self.projection {
+            Projection::Orthographic { view_height_mm } => {
+                let view_height = view_height_mm.unwrap_or(2.2 * radius.max(1e-3)) / self.magnify;
+                MeshCamera::Orthographic {
+                    centre: centre + shift(view_height),
+                    towards_camera: towards,
+                    up: DVec3::Y,
+                    view_height,
+                }
+            }
+            Projection::Perspective { distance_mm, fov_y_deg } => {
+                let d = distance_mm / self.magnify;
+                let s = shift(2.0 * d * (0.5 * fov_y_deg.to_radians()).tan());
+                MeshCamera::Perspective {
+                    position: centre + towards * d + s,
+                    look_at: centre + s,
+                    up: DVec3::Y,
+                    fov_y_deg,
+                }
+            }
+        }
+    }
+
+    /// The renderer's parameters for an object bounded by `(centre, radius)`,
+    /// with the environment's SH vector in environment mode.
+    pub fn to_render(&self, centre: DVec3, radius: f64, environment: Option<EnvSh>) -> crate::render::FrameParams {
+        let local = matches!(self.mode, Mode::Local);
+        crate::render::FrameParams {
+            camera: self.camera(centre, radius),
+            width: self.width as u32,
+            height: self.height as u32,
+            mode: if local { crate::render::Mode::Local } else { crate::render::Mode::Environment },
+            lights: if local {
+                self.lights
+                    .iter()
+                    .map(|l| DirectionalLight { direction: DVec3::from_array(l.direction), irradiance: l.irradiance })
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            environment,
+            shadows: self.shadows,
+            shadow_map: SHADOW_MAP,
+            shade_view: None,
+        }
+    }
+}
+
 /// Why a frame was not rendered.
 #[derive(Debug, thiserror::Error)]
-pub enum RenderError {
-    /// The renderer does not do this (e.g. environment mode on the CPU).
-    #[error("{0}")]
-    Unsupported(String),
-    /// A parameter does not fit this object.
+pub enum FrameError {
+    /// A parameter does not fit this object (422).
     #[error("{field}: {message}")]
     Invalid {
         /// The parameter.
@@ -122,99 +201,86 @@ pub enum RenderError {
         /// The rule.
         message: String,
     },
+    /// The renderer's queue is full: retry after a moment (503).
+    #[error("the renderer is busy: {0}")]
+    Busy(String),
+    /// The renderer failed (500; the detail is logged, not sent).
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl From<crate::render::RenderError> for FrameError {
+    fn from(e: crate::render::RenderError) -> Self {
+        match e {
+            crate::render::RenderError::Invalid { field, message } => FrameError::Invalid { field, message },
+            e => FrameError::Failed(e.to_string()),
+        }
+    }
+}
+
+/// One frame, ready for a renderer: what to draw and how.
+#[derive(Clone)]
+pub struct Prepared {
+    /// The object's asset id (the GPU's residency key).
+    pub object_id: String,
+    /// The compressed material's asset id (the GPU's residency key).
+    pub material_id: String,
+    /// The decoded object.
+    pub object: Arc<ObjectAsset>,
+    /// Its compressed material.
+    pub material: Arc<Compressed>,
+    /// The renderer's parameters.
+    pub params: crate::render::FrameParams,
+}
+
+/// A rendered frame.
+#[derive(Clone, Debug)]
+pub struct Rendered {
+    /// Linear radiance, row 0 at the top, background 0.
+    pub image: Image,
+    /// Rendering (and, on the GPU, uploads and the GPU's own time), ms.
+    pub render_ms: f64,
+    /// Reading the frame back from the GPU, ms (0 on the CPU).
+    pub readback_ms: f64,
 }
 
 /// A renderer of frames.
 pub trait FrameRenderer: Send + Sync {
     /// A name that changes whenever the renderer's output changes (part of the ETag).
     fn name(&self) -> &'static str;
-    /// Renders `object` in its `material` as `params` say: linear radiance,
-    /// row 0 at the top, background 0.
-    fn render(&self, object: &ObjectAsset, material: &Tables, params: &FrameParams) -> Result<Image, RenderError>;
-}
-
-/// The CPU model renderer.
-pub struct CpuRenderer;
-
-/// A box around `lo..hi` (padded so it has volume), as a closed, outward
-/// triangle mesh: the camera framing needs only the object's bounds, and a
-/// box is closed whatever the object's mesh is.
-fn bounding_box(lo: Vec3, hi: Vec3) -> (Vec<Vec3>, Vec<[u32; 3]>) {
-    let pad = 0.01 * (hi - lo).max_element().max(1e-3);
-    let (lo, hi) = (lo - Vec3::splat(pad), hi + Vec3::splat(pad));
-    let p: Vec<Vec3> = (0..8)
-        .map(|i| {
-            Vec3::new(
-                if i & 1 != 0 { hi.x } else { lo.x },
-                if i & 2 != 0 { hi.y } else { lo.y },
-                if i & 4 != 0 { hi.z } else { lo.z },
-            )
-        })
-        .collect();
-    let c = 0.5 * (lo + hi);
-    let quads = [[0, 2, 6, 4], [1, 3, 7, 5], [0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6]];
-    let mut t = Vec::new();
-    for q in quads {
-        for tri in [[q[0], q[1], q[2]], [q[0], q[2], q[3]]] {
-            let [a, b, d] = tri.map(|i| p[i as usize]);
-            let outward = (b - a).cross(d - a).dot((a + b + d) / 3.0 - c) > 0.0;
-            t.push(if outward { tri } else { [tri[0], tri[2], tri[1]] });
-        }
+    /// What renders (for logs, `/readyz` and metrics): the adapter's name, or "cpu".
+    fn describe(&self) -> String;
+    /// Renders `frame`. Never blocks the caller: the work runs on the
+    /// device thread or a blocking thread and the future waits for it.
+    fn render(&self, frame: Prepared) -> BoxFuture<'static, Result<Rendered, FrameError>>;
+    /// GPU bytes held by resident assets (0 for the CPU).
+    fn resident_bytes(&self) -> u64 {
+        0
     }
-    (p, t)
 }
 
-impl FrameRenderer for CpuRenderer {
+/// The CPU twin of the GPU renderer ([`crate::render::cpu::render`]).
+pub struct CpuTwin;
+
+impl FrameRenderer for CpuTwin {
     fn name(&self) -> &'static str {
-        "cpu-model-1"
+        "cpu-twin-1"
     }
 
-    fn render(&self, object: &ObjectAsset, material: &Tables, params: &FrameParams) -> Result<Image, RenderError> {
-        let environment = match &params.mode {
-            Mode::Local => None,
-            Mode::Environment { environment } => Some(environment),
-        };
-        if environment.is_some() {
-            return Err(RenderError::Unsupported(
-                "environment mode is not rendered by the CPU renderer yet; use mode=local".into(),
-            ));
-        }
-        let pos = &object.mesh.positions;
-        let lo = pos.iter().fold(Vec3::splat(f32::INFINITY), |a, p| a.min(*p));
-        let hi = pos.iter().fold(Vec3::splat(f32::NEG_INFINITY), |a, p| a.max(*p));
-        let (bp, bt) = bounding_box(lo, hi);
-        let marble = crate::scene::HomogeneousCore { sigma_s: [1.0; 3], sigma_a: [0.01; 3], g: 0.0 };
-        let framing = MeshReference::new(&bp, &bt, &marble, &[], None)
-            .map_err(|e| RenderError::Invalid { field: "object".into(), message: e.to_string() })?;
-        let centre = (0.5 * (lo + hi)).as_dvec3();
-        let radius = 0.5 * (hi - lo).length() as f64;
-        let (az, el) = (params.azimuth_deg.to_radians(), params.elevation_deg.to_radians());
-        let towards = DVec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos());
-        let camera = match params.projection {
-            Projection::Orthographic { view_height_mm } => MeshCamera::Orthographic {
-                centre,
-                towards_camera: towards,
-                up: DVec3::Y,
-                view_height: view_height_mm.unwrap_or(2.2 * radius.max(1e-3)),
-            },
-            Projection::Perspective { distance_mm, fov_y_deg } => MeshCamera::Perspective {
-                position: centre + towards * distance_mm,
-                look_at: centre,
-                up: DVec3::Y,
-                fov_y_deg,
-            },
-        };
-        let rays = framing
-            .camera_rays(&camera, params.width as f64 / params.height as f64)
-            .map_err(|e| RenderError::Invalid { field: "camera".into(), message: e.to_string() })?;
-        let lights: Vec<DirectionalLight> = params
-            .lights
-            .iter()
-            .map(|l| DirectionalLight { direction: DVec3::from_array(l.direction), irradiance: l.irradiance })
-            .collect();
-        let opts = crate::object::render::ModelOptions { supersample: params.supersample, ..Default::default() };
-        let frame = crate::object::render::render(object, material, &lights, &rays, params.width, params.height, &opts);
-        Ok(frame.image)
+    fn describe(&self) -> String {
+        "cpu".into()
+    }
+
+    fn render(&self, frame: Prepared) -> BoxFuture<'static, Result<Rendered, FrameError>> {
+        Box::pin(async move {
+            let t0 = std::time::Instant::now();
+            let image = tokio::task::spawn_blocking(move || {
+                crate::render::cpu::render(&frame.object, &frame.material, &frame.params).map(|f| f.image)
+            })
+            .await
+            .map_err(|e| FrameError::Failed(e.to_string()))??;
+            Ok(Rendered { image, render_ms: t0.elapsed().as_secs_f64() * 1e3, readback_ms: 0.0 })
+        })
     }
 }
 
@@ -224,7 +290,7 @@ impl FrameRenderer for CpuRenderer {
 pub enum Format {
     /// 8-bit sRGB PNG, tone-mapped with the exposure.
     Png,
-    /// Linear float32 RGB OpenEXR.
+    /// Linear float32 RGB OpenEXR, scaled by `2^exposure`.
     Exr,
 }
 
@@ -236,42 +302,38 @@ impl Format {
             Format::Exr => "image/x-exr",
         }
     }
+
+    /// The label of the frame metrics.
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Png => "png",
+            Format::Exr => "exr",
+        }
+    }
+
+    /// Encodes `img` with `exposure`.
+    pub fn encode(self, img: &Image, exposure: f32) -> Result<Vec<u8>, String> {
+        match self {
+            Format::Png => crate::image_io::encode_png(img, exposure),
+            Format::Exr => crate::image_io::encode_exr(img, exposure),
+        }
+        .map_err(|e| e.to_string())
+    }
 }
 
-/// Encodes a PNG in memory with the tone map of [`crate::image_io::write_png`].
+/// Encodes a PNG in memory ([`crate::image_io::encode_png`]).
 pub fn encode_png(img: &Image, exposure: f32) -> Result<Vec<u8>, String> {
-    use image::ImageEncoder;
-    let bytes: Vec<u8> = img.data.iter().flat_map(|p| p.map(|v| tone_map(v, exposure))).collect();
-    let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(&bytes, img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
-        .map_err(|e| e.to_string())?;
-    Ok(out)
+    Format::Png.encode(img, exposure)
 }
 
-/// Encodes a linear float32 RGB EXR in memory, as [`crate::image_io::write_exr`] writes files.
+/// Encodes a linear float32 RGB EXR in memory at exposure 0 ([`crate::image_io::encode_exr`]).
 pub fn encode_exr(img: &Image) -> Result<Vec<u8>, String> {
-    use exr::prelude::*;
-    let channels = SpecificChannels::rgb(|Vec2(x, y): Vec2<usize>| {
-        let p = img.data[y * img.width + x];
-        (p[0], p[1], p[2])
-    });
-    let layer = Layer::new((img.width, img.height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, channels);
-    let mut out = std::io::Cursor::new(Vec::new());
-    exr::image::Image::from_layer(layer).write().to_buffered(&mut out).map_err(|e| e.to_string())?;
-    Ok(out.into_inner())
+    Format::Exr.encode(img, 0.0)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bounding_box_is_closed_and_outward() {
-        let (p, t) = bounding_box(Vec3::new(-1.0, 0.0, -2.0), Vec3::new(1.0, 0.0, 2.0));
-        let m = crate::scene::HomogeneousCore { sigma_s: [1.0; 3], sigma_a: [0.01; 3], g: 0.0 };
-        MeshReference::new(&p, &t, &m, &[], None).expect("a flat object still gets a closed box");
-    }
 
     #[test]
     fn encoders_round_trip() {
@@ -282,5 +344,24 @@ mod tests {
         assert!(exr.starts_with(&[0x76, 0x2f, 0x31, 0x01]));
         let back = crate::envmap::decode(&exr, None).unwrap();
         assert_eq!(back.data, img.data);
+    }
+
+    #[test]
+    fn orbit_camera_looks_from_plus_z_at_azimuth_0() {
+        let p = FrameParams { azimuth_deg: 0.0, elevation_deg: 0.0, ..Default::default() };
+        let MeshCamera::Orthographic { towards_camera, view_height, .. } = p.camera(DVec3::ZERO, 2.0) else {
+            panic!("orthographic by default")
+        };
+        assert!((towards_camera - DVec3::Z).length() < 1e-12);
+        assert!((view_height - 4.4).abs() < 1e-12);
+        let p = FrameParams { azimuth_deg: 90.0, elevation_deg: 0.0, ..Default::default() };
+        let MeshCamera::Orthographic { towards_camera, .. } = p.camera(DVec3::ZERO, 2.0) else { panic!() };
+        assert!((towards_camera - DVec3::X).length() < 1e-12);
+        // Pan: from +Z, image right is +X and up +Y; magnify halves the view.
+        let p =
+            FrameParams { azimuth_deg: 0.0, elevation_deg: 0.0, pan: [0.5, -0.25], magnify: 2.0, ..Default::default() };
+        let MeshCamera::Orthographic { centre, view_height, .. } = p.camera(DVec3::ZERO, 2.0) else { panic!() };
+        assert!((view_height - 2.2).abs() < 1e-12);
+        assert!((centre - DVec3::new(1.1, -0.55, 0.0)).length() < 1e-12, "{centre}");
     }
 }

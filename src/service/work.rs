@@ -54,9 +54,11 @@ pub fn load_mesh(store: &Store, src: &MeshSource) -> Result<crate::mesh::Mesh, W
 
 /// Runs one job: reads its inputs from `store`, computes, stores the
 /// results and returns them by role. `progress` gets the fraction done.
+/// New assets are named after `name` (the job's name).
 pub fn run(
     store: &Store,
     spec: &JobSpec,
+    name: &str,
     checkpoints: &Path,
     progress: &(dyn Fn(f64) + Sync),
     cancel: &AtomicBool,
@@ -81,7 +83,7 @@ pub fn run(
                 "tile_mm": tables.tile_mm,
                 "events": tables.events,
             });
-            let mat = store.put(AssetKind::Material, &mat_bytes, "material", params)?;
+            let mat = store.put(AssetKind::Material, &mat_bytes, name, params)?;
             progress(0.92);
             let opts = crate::compress::Options::default();
             let c = crate::compress::compress(&tables, Some(&mat.id), &opts)
@@ -90,7 +92,7 @@ pub fn run(
             let cmp = store.put(
                 AssetKind::Compressed,
                 &c_bytes,
-                "compressed material",
+                &format!("{name} (compressed)"),
                 serde_json::json!({"material": mat.id, "options": opts}),
             )?;
             out.insert("material".into(), mat.id);
@@ -115,11 +117,7 @@ pub fn run(
                 "triangles": obj.header.triangles,
                 "stats": obj.header.stats,
             });
-            let name = match mesh {
-                MeshSource::Builtin(n) => n.clone(),
-                MeshSource::Asset(id) => store.asset(id)?.map_or_else(|| "object".into(), |r| r.name),
-            };
-            let rec = store.put(AssetKind::Object, &obj.encode(), &name, params)?;
+            let rec = store.put(AssetKind::Object, &obj.encode(), name, params)?;
             out.insert("object".into(), rec.id);
         }
     }

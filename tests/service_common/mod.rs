@@ -13,6 +13,8 @@ pub struct Server {
     pub base: String,
     /// The client.
     pub http: reqwest::Client,
+    /// The service behind it (its store, renderer and caches).
+    pub service: Service,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
@@ -26,10 +28,11 @@ impl Server {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let service = svc.clone();
         let task = tokio::spawn(srtf::service::serve(listener, svc, async move {
             let _ = rx.await;
         }));
-        Server { base, http: reqwest::Client::new(), stop: Some(tx), task: Some(task) }
+        Server { base, http: reqwest::Client::new(), service, stop: Some(tx), task: Some(task) }
     }
 
     /// The full URL of `path`.
@@ -46,6 +49,52 @@ impl Server {
             let _ = tokio::time::timeout(Duration::from_secs(30), t).await;
         }
     }
+}
+
+/// Whether the server renders on the GPU. Without one it panics under
+/// `CI=true` (CI must never skip GPU tests silently) and elsewhere prints a
+/// loud skip and returns false.
+pub async fn on_gpu(srv: &Server, test: &str) -> bool {
+    let (_, r) = get_json(&srv.http, &srv.url("/readyz")).await;
+    if r["renderer"] == "gpu-1" {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{test}: CI=true and the service has no GPU renderer: {r}");
+    }
+    eprintln!("\n!!!!! SKIPPING GPU TEST {test}: the service renders on {} (no GPU adapter)\n", r["adapter"]);
+    false
+}
+
+/// Uploads the tiny volume, precomputes its material and an object of
+/// `mesh` (an OBJ text); returns the job's
+/// result ids: (object, material, compressed material).
+pub async fn tiny_object(srv: &Server, mesh: String) -> (String, String, String) {
+    let http = &srv.http;
+    let (st, vol) = post_json(http, &srv.url("/v1/volumes"), &tiny_volume()).await;
+    assert!(st == 201 || st == 200, "{vol}");
+    let body = json!({"volume": vol["id"], "settings": tiny_settings()});
+    let (st, sub) = post_json(http, &srv.url("/v1/materials"), &body).await;
+    assert!(st == 202 || st == 200, "{sub}");
+    let job = wait_job(http, &srv.base, sub["job"]["id"].as_str().unwrap(), Duration::from_secs(60)).await;
+    assert_eq!(job["state"], "done", "{job}");
+    let material = job["result"]["material"].as_str().unwrap().to_string();
+    let compressed = job["result"]["compressed"].as_str().unwrap().to_string();
+    let r = http.post(srv.url("/v1/meshes")).header("content-type", "model/obj").body(mesh).send().await.unwrap();
+    assert!(r.status().is_success());
+    let m: Value = r.json().await.unwrap();
+    let body = json!({"mesh": m["id"], "material": material, "core": "marble"});
+    let (st, sub) = post_json(http, &srv.url("/v1/objects"), &body).await;
+    assert!(st == 202 || st == 200, "{sub}");
+    let job = wait_job(http, &srv.base, sub["job"]["id"].as_str().unwrap(), Duration::from_secs(60)).await;
+    assert_eq!(job["state"], "done", "{job}");
+    (job["result"]["object"].as_str().unwrap().to_string(), material, compressed)
+}
+
+/// The value of the metric line starting with `name` (labels included).
+pub async fn metric(srv: &Server, name: &str) -> Option<f64> {
+    let m = srv.http.get(srv.url("/metrics")).send().await.unwrap().text().await.unwrap();
+    m.lines().find_map(|l| l.strip_prefix(name).and_then(|r| r.strip_prefix(' ')).and_then(|v| v.trim().parse().ok()))
 }
 
 /// POSTs JSON; returns status and body.

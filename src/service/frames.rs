@@ -1,0 +1,294 @@
+//! The one path every frame takes (`GET .../frame`, `POST .../frame` and
+//! the WebSocket stream): a render slot, the decoded object and its
+//! compressed material (cached), the environment's SH projection (cached
+//! per environment and settings), the renderer, then the encoder.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use axum::http::StatusCode;
+use glam::DVec3;
+use serde::Serialize;
+
+use super::AppState;
+use super::error::ApiError;
+use super::render::{Format, FrameError, FrameParams, Mode, Prepared};
+use super::store::{AssetKind, Store, StoreError};
+use crate::compress::Compressed;
+use crate::envmap::{EnvSettings, EnvSh, WindowSpec};
+use crate::image_io::Image;
+use crate::object::ObjectAsset;
+
+/// Runs blocking work off the async threads.
+pub(crate) async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f).await.map_err(ApiError::internal)?
+}
+
+/// A decoded object and its compressed material, ready to render.
+pub struct Loaded {
+    /// The object.
+    pub object: Arc<ObjectAsset>,
+    /// Its material, compressed for the renderer.
+    pub material: Arc<Compressed>,
+    /// The compressed material's asset id.
+    pub material_id: String,
+    /// Centre of the object's bounding sphere, world frame, mm.
+    pub centre: DVec3,
+    /// Radius of the bounding sphere, mm.
+    pub radius: f64,
+}
+
+/// The compressed material of the material `material` (content id): the
+/// one the material job stored, or, for a material stored without one,
+/// compressed now with the default options and stored.
+fn compressed_of(store: &Store, material: &str) -> Result<(Compressed, String), ApiError> {
+    let found = store
+        .assets(AssetKind::Compressed)?
+        .into_iter()
+        .rev()
+        .find(|r| r.parameters.get("material").and_then(|m| m.as_str()) == Some(material));
+    if let Some(r) = found {
+        let bytes = store.read(AssetKind::Compressed, &r.id)?;
+        let (c, _) = Compressed::decode(&bytes).map_err(ApiError::internal)?;
+        return Ok((c, r.id));
+    }
+    let mb = store.read(AssetKind::Material, material).map_err(|e| match e {
+        StoreError::Missing(m) => ApiError::internal(format!("the object's material {m} is missing")),
+        e => e.into(),
+    })?;
+    let (tables, _, _) = crate::transport::material::Tables::decode(&mb).map_err(ApiError::internal)?;
+    let opts = crate::compress::Options::default();
+    let c = crate::compress::compress(&tables, Some(material), &opts).map_err(ApiError::internal)?;
+    let rec = store.put(
+        AssetKind::Compressed,
+        &c.encode(),
+        "compressed material",
+        serde_json::json!({"material": material, "options": opts}),
+    )?;
+    tracing::info!(material, compressed = %rec.id, "compressed a material stored without its compressed form");
+    Ok((c, rec.id))
+}
+
+/// A small least-recently-used cache of decoded objects.
+pub struct ObjectCache {
+    capacity: usize,
+    entries: Mutex<Vec<(String, Arc<Loaded>)>>,
+}
+
+impl ObjectCache {
+    /// An empty cache of at most `capacity` objects.
+    pub fn new(capacity: usize) -> ObjectCache {
+        ObjectCache { capacity: capacity.max(1), entries: Mutex::new(Vec::new()) }
+    }
+
+    /// The object `id`, decoded (from the cache, or the store). Blocking.
+    pub fn get(&self, store: &Store, id: &str) -> Result<Arc<Loaded>, ApiError> {
+        {
+            let mut e = self.entries.lock().unwrap();
+            if let Some(i) = e.iter().position(|(k, _)| k == id) {
+                let hit = e.remove(i);
+                let v = hit.1.clone();
+                e.push(hit);
+                return Ok(v);
+            }
+        }
+        let bytes = store.read(AssetKind::Object, id)?;
+        let (object, _) = ObjectAsset::decode(&bytes).map_err(ApiError::internal)?;
+        let (material, material_id) = compressed_of(store, &object.header.material_id)?;
+        let (centre, radius) = crate::render::bounds(&object.mesh);
+        let v =
+            Arc::new(Loaded { object: Arc::new(object), material: Arc::new(material), material_id, centre, radius });
+        let mut e = self.entries.lock().unwrap();
+        e.push((id.to_string(), v.clone()));
+        while e.len() > self.capacity {
+            e.remove(0);
+        }
+        Ok(v)
+    }
+}
+
+/// Decoded environment maps (a few) and their SH projections (per map and
+/// settings).
+#[derive(Default)]
+pub struct EnvCache {
+    maps: Mutex<Vec<(String, Arc<Image>)>>,
+    projections: Mutex<HashMap<String, Arc<EnvSh>>>,
+}
+
+/// Decoded maps kept.
+const ENV_MAPS: usize = 4;
+/// Projections kept (the cache is emptied when it is full).
+const ENV_PROJECTIONS: usize = 256;
+
+impl EnvCache {
+    /// The SH projection of environment `id` with `settings`. Blocking.
+    pub fn sh(&self, store: &Store, id: &str, settings: &EnvSettings) -> Result<Arc<EnvSh>, ApiError> {
+        let key = format!("{id}/{}/{:?}/{:016x}", settings.bands, settings.window, settings.yaw_deg.to_bits());
+        if let Some(p) = self.projections.lock().unwrap().get(&key) {
+            return Ok(p.clone());
+        }
+        let map = self.map(store, id)?;
+        let sh = crate::envmap::project(&map, settings)
+            .map_err(|e| ApiError::invalid("invalid_parameter", e.to_string()).field("environment"))?;
+        let sh = Arc::new(sh);
+        let mut p = self.projections.lock().unwrap();
+        if p.len() >= ENV_PROJECTIONS {
+            p.clear();
+        }
+        p.insert(key, sh.clone());
+        Ok(sh)
+    }
+
+    /// How many projections are cached (for tests).
+    pub fn projections(&self) -> usize {
+        self.projections.lock().unwrap().len()
+    }
+
+    fn map(&self, store: &Store, id: &str) -> Result<Arc<Image>, ApiError> {
+        {
+            let mut m = self.maps.lock().unwrap();
+            if let Some(i) = m.iter().position(|(k, _)| k == id) {
+                let hit = m.remove(i);
+                let v = hit.1.clone();
+                m.push(hit);
+                return Ok(v);
+            }
+        }
+        let bytes = store.read(AssetKind::Environment, id)?;
+        let img = Arc::new(crate::envmap::decode(&bytes, None).map_err(ApiError::internal)?);
+        let mut m = self.maps.lock().unwrap();
+        m.push((id.to_string(), img.clone()));
+        while m.len() > ENV_MAPS {
+            m.remove(0);
+        }
+        Ok(img)
+    }
+}
+
+/// An encoded frame and where its time went.
+pub struct Encoded {
+    /// The PNG or EXR bytes.
+    pub bytes: Vec<u8>,
+    /// The times.
+    pub times: Times,
+}
+
+/// Where a frame's time went, ms.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Times {
+    /// Waiting for a render slot, loading and preparing (decoding on a cache miss, SH projection).
+    pub prepare_ms: f64,
+    /// The renderer (on the GPU: uploads of non-resident assets, passes and the GPU's own time).
+    pub render_ms: f64,
+    /// Reading the frame back from the GPU.
+    pub readback_ms: f64,
+    /// Encoding PNG or EXR.
+    pub encode_ms: f64,
+    /// All of it.
+    pub total_ms: f64,
+}
+
+/// Maps a renderer's error to a problem document.
+pub fn frame_error(e: FrameError) -> ApiError {
+    match e {
+        FrameError::Invalid { field, message } => ApiError::invalid("invalid_parameter", message).field(field),
+        FrameError::Busy(m) => {
+            ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "gpu_busy", format!("{m}; retry")).retry_after(1)
+        }
+        FrameError::Failed(m) => ApiError::internal(m),
+    }
+}
+
+/// An environment a frame is lit by.
+#[derive(Clone, Debug)]
+pub struct EnvRef {
+    /// The environment asset's id.
+    pub id: String,
+    /// Rotation about world +Y, degrees.
+    pub yaw_deg: f64,
+    /// SH ringing window.
+    pub window: WindowSpec,
+    /// Radiance multiplier.
+    pub scale: f64,
+}
+
+/// Builds the renderer's parameters from the loaded object and the
+/// environment's SH vector (environment mode).
+pub type Build = Box<dyn FnOnce(&Loaded, Option<EnvSh>) -> Result<crate::render::FrameParams, ApiError> + Send>;
+
+/// Renders object `id` with the orbit `params` and encodes it as `format`.
+pub async fn render(s: &Arc<AppState>, id: &str, params: &FrameParams, format: Format) -> Result<Encoded, ApiError> {
+    let env = match &params.mode {
+        Mode::Local => None,
+        Mode::Environment { environment, yaw_deg, window } => {
+            Some(EnvRef { id: environment.clone(), yaw_deg: *yaw_deg, window: *window, scale: 1.0 })
+        }
+    };
+    let p = params.clone();
+    let build: Build = Box::new(move |l, e| Ok(p.to_render(l.centre, l.radius, e)));
+    render_with(s, id, env, params.exposure, format, build).await
+}
+
+/// Renders object `id` with the parameters `build` makes and encodes it as `format`.
+pub async fn render_with(
+    s: &Arc<AppState>,
+    id: &str,
+    env: Option<EnvRef>,
+    exposure: f32,
+    format: Format,
+    build: Build,
+) -> Result<Encoded, ApiError> {
+    let t0 = Instant::now();
+    let permit = tokio::time::timeout(s.config.render_wait, s.render_slots.clone().acquire_owned())
+        .await
+        .map_err(|_| {
+            ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", "all render slots are busy; retry").retry_after(1)
+        })?
+        .map_err(ApiError::internal)?;
+    let (s2, id2) = (s.clone(), id.to_string());
+    let prepared = blocking(move || {
+        let loaded = s2.cache.get(&s2.store, &id2)?;
+        let sh = match env {
+            None => None,
+            Some(e) => {
+                let settings =
+                    EnvSettings { bands: loaded.object.transfer_bands(), window: e.window, yaw_deg: e.yaw_deg };
+                let mut sh = (*s2.environments.sh(&s2.store, &e.id, &settings)?).clone();
+                if e.scale != 1.0 {
+                    sh.coeffs.iter_mut().flatten().for_each(|c| *c *= e.scale);
+                }
+                Some(sh)
+            }
+        };
+        let params = build(&loaded, sh)?;
+        Ok(Prepared {
+            object_id: id2,
+            material_id: loaded.material_id.clone(),
+            object: loaded.object.clone(),
+            material: loaded.material.clone(),
+            params,
+        })
+    })
+    .await?;
+    let t1 = Instant::now();
+    let r = s.renderer.render(prepared).await.map_err(frame_error)?;
+    let t2 = Instant::now();
+    let bytes = blocking(move || format.encode(&r.image, exposure).map_err(ApiError::internal).map(|b| (b, r))).await;
+    drop(permit);
+    let (bytes, r) = bytes?;
+    let t3 = Instant::now();
+    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    s.metrics.frame(format.name(), (t3 - t0).as_secs_f64());
+    s.metrics.set_gpu_resident(s.renderer.resident_bytes());
+    let times = Times {
+        prepare_ms: ms(t0, t1),
+        render_ms: r.render_ms,
+        readback_ms: r.readback_ms,
+        encode_ms: ms(t2, t3),
+        total_ms: ms(t0, t3),
+    };
+    Ok(Encoded { bytes, times })
+}

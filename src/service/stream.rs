@@ -1,0 +1,225 @@
+//! `GET /v1/stream`: the WebSocket frame stream of the browser client.
+//!
+//! The client sends view requests as JSON text messages:
+//!
+//! ```json
+//! {"seq": 7, "object": "<object id>", "azimuth": 30, "elevation": 20,
+//!  "width": 256, "height": 256, "exposure": 0, "light": [0.3, 0.8, 0.5, 2],
+//!  "mode": "environment", "environment": "<id>", "yaw": 0, "shadows": true}
+//! ```
+//!
+//! Every key but `seq` (the client's request number, echoed back) and
+//! `object` is a query parameter of `GET /v1/objects/{id}/frame` with the
+//! same meaning and checks (an array stands for its comma-separated
+//! numbers: `light` an array of 3, 4 or 6 numbers, `pan` of 2; `lights` an
+//! array of lights).
+//!
+//! The server keeps only the newest request not yet rendered: a request
+//! that arrives while a frame renders replaces the pending one, which is
+//! dropped unanswered. So a fast drag never builds a backlog, and the last
+//! request is always answered. Each answer is two messages, in order: a
+//! text header `{"type": "frame", "seq": 7, "width": .., "height": ..,
+//! "format": "png", "dropped": 3, "times": {...}}` (`dropped`: requests
+//! replaced since the previous answer; `times` in ms as
+//! [`super::frames::Times`]), then the image as one binary message. A bad
+//! request is answered by a text `{"type": "error", "seq": .., "status":
+//! .., "code": .., "detail": .., "field": ..}` and the stream goes on.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::sync::{Mutex, Notify};
+
+use super::AppState;
+use super::error::ApiError;
+use super::render::Format;
+use super::store::{AssetKind, is_id};
+
+/// Largest view request, bytes.
+const MAX_REQUEST: usize = 16 << 10;
+
+/// The upgrade.
+pub async fn stream(
+    State(s): State<Arc<AppState>>,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Response {
+    match ws {
+        Ok(ws) => ws.max_message_size(MAX_REQUEST).on_upgrade(move |socket| run(s, socket)).into_response(),
+        Err(e) => ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "websocket_required",
+            format!("this endpoint is a WebSocket (GET with Upgrade: websocket): {}", e.body_text()),
+        )
+        .into_response(),
+    }
+}
+
+/// The newest request not yet rendered, and whether the client has gone.
+#[derive(Default)]
+struct Pending {
+    request: Option<(u64, Value)>,
+    dropped: u64,
+    closed: bool,
+}
+
+/// A view request as the frame endpoint's query pairs.
+fn to_pairs(v: &serde_json::Map<String, Value>) -> Result<Vec<(String, String)>, ApiError> {
+    fn scalar(k: &str, v: &Value) -> Result<String, ApiError> {
+        match v {
+            Value::String(s) => Ok(s.clone()),
+            Value::Number(n) => Ok(n.to_string()),
+            Value::Bool(b) => Ok(b.to_string()),
+            _ => {
+                Err(ApiError::bad_request("invalid_parameter", format!("{k} must be a string, number or boolean"))
+                    .field(k))
+            }
+        }
+    }
+    fn numbers(k: &str, v: &Value) -> Result<String, ApiError> {
+        match v.as_array() {
+            Some(a) => a.iter().map(|x| scalar(k, x)).collect::<Result<Vec<_>, _>>().map(|v| v.join(",")),
+            None => scalar(k, v),
+        }
+    }
+    let mut out = Vec::new();
+    for (k, x) in v {
+        match k.as_str() {
+            "seq" | "object" => {}
+            "light" => out.push(("light".to_string(), numbers(k, x)?)),
+            "lights" => {
+                let a = x.as_array().ok_or_else(|| {
+                    ApiError::bad_request("invalid_parameter", "lights must be an array of lights").field(k)
+                })?;
+                for l in a {
+                    out.push(("light".to_string(), numbers(k, l)?));
+                }
+            }
+            _ if x.is_null() => {}
+            _ => out.push((k.clone(), numbers(k, x)?)),
+        }
+    }
+    Ok(out)
+}
+
+fn problem(seq: u64, e: &ApiError) -> Message {
+    let mut v = serde_json::to_value(e).unwrap_or_else(|_| json!({}));
+    v["type"] = json!("error");
+    v["seq"] = json!(seq);
+    Message::Text(v.to_string().into())
+}
+
+async fn run(s: Arc<AppState>, socket: WebSocket) {
+    let (mut tx, mut rx) = socket.split();
+    let pending = Arc::new(Mutex::new(Pending::default()));
+    let wake = Arc::new(Notify::new());
+    let (p2, w2) = (pending.clone(), wake.clone());
+    // The reader: only the newest request is kept.
+    let reader = tokio::spawn(async move {
+        while let Some(Ok(msg)) = rx.next().await {
+            let text = match msg {
+                Message::Text(t) => t.to_string(),
+                Message::Close(_) => break,
+                _ => continue,
+            };
+            let v: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+            let seq = v.get("seq").and_then(Value::as_u64).unwrap_or(0);
+            let mut p = p2.lock().await;
+            if p.request.is_some() {
+                p.dropped += 1;
+            }
+            p.request = Some((seq, v));
+            drop(p);
+            w2.notify_one();
+        }
+        p2.lock().await.closed = true;
+        w2.notify_one();
+    });
+    let mut dropped_total = 0;
+    loop {
+        let (seq, v, dropped) = {
+            let mut p = pending.lock().await;
+            match p.request.take() {
+                Some((seq, v)) => {
+                    let d = std::mem::take(&mut p.dropped);
+                    (seq, v, d)
+                }
+                None if p.closed || !s.ready.load(Ordering::Relaxed) => break,
+                None => {
+                    drop(p);
+                    wake.notified().await;
+                    continue;
+                }
+            }
+        };
+        dropped_total += dropped;
+        s.metrics.stream_dropped(dropped);
+        let answer = render_one(&s, &v).await;
+        let sent = match answer {
+            Ok((header, bytes)) => {
+                let mut h = header;
+                h["seq"] = json!(seq);
+                h["dropped"] = json!(dropped);
+                let ok = tx.send(Message::Text(h.to_string().into())).await.is_ok();
+                ok && tx.send(Message::Binary(bytes.into())).await.is_ok()
+            }
+            Err(e) if e.status == 503 => {
+                // Busy: try again shortly, unless a newer request came meanwhile.
+                tokio::time::sleep(Duration::from_millis(20)).await;
+                let mut p = pending.lock().await;
+                if p.request.is_none() {
+                    p.request = Some((seq, v));
+                } else {
+                    p.dropped += 1;
+                }
+                true
+            }
+            Err(e) => tx.send(problem(seq, &e)).await.is_ok(),
+        };
+        if !sent {
+            break;
+        }
+    }
+    reader.abort();
+    tracing::debug!(dropped = dropped_total, "stream closed");
+}
+
+/// Renders one view request: the header and the encoded image.
+async fn render_one(s: &Arc<AppState>, v: &Value) -> Result<(Value, Vec<u8>), ApiError> {
+    let m = v.as_object().ok_or_else(|| ApiError::bad_request("malformed_json", "a view request is a JSON object"))?;
+    let id = match m.get("object") {
+        Some(Value::String(id)) if is_id(id) => id.clone(),
+        _ => return Err(ApiError::bad_request("missing_field", "object (an object id) is required").field("object")),
+    };
+    match s.store.asset(&id)? {
+        Some(r) if r.kind == AssetKind::Object => {}
+        _ => return Err(ApiError::not_found("object", &id)),
+    }
+    let (params, format) = super::api::frame_params(&to_pairs(m)?, &s.config)?;
+    if let super::render::Mode::Environment { environment, .. } = &params.mode {
+        match s.store.asset(environment)? {
+            Some(r) if r.kind == AssetKind::Environment => {}
+            _ => {
+                return Err(ApiError::invalid("unknown_reference", format!("no environment {environment:?}"))
+                    .field("environment"));
+            }
+        }
+    }
+    let format = format.unwrap_or(Format::Png);
+    let out = super::frames::render(s, &id, &params, format).await?;
+    let header = json!({
+        "type": "frame",
+        "object": id,
+        "width": params.width,
+        "height": params.height,
+        "format": format.name(),
+        "times": out.times,
+    });
+    Ok((header, out.bytes))
+}

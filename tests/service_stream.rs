@@ -1,0 +1,92 @@
+//! The WebSocket frame stream: a burst of 50 view requests is answered by
+//! far fewer frames (stale requests are dropped, never queued), the last
+//! answer is the last request's, and its PNG is the frame `GET .../frame`
+//! gives for the same view. Bad requests get an error message and the
+//! stream goes on.
+
+mod service_common;
+
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use service_common::*;
+use tokio_tungstenite::tungstenite::Message;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_burst_is_answered_by_the_newest_request() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |_| {}).await;
+    let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let ws_url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.expect("the stream connects");
+
+    // 50 requests at once: a drag across 50 azimuths.
+    for seq in 1..=50u64 {
+        let req = json!({"seq": seq, "object": obj, "azimuth": seq as f64 * 3.0, "elevation": 20,
+            "width": 160, "height": 128, "light": [0.3, 0.8, 0.5, 2]});
+        ws.send(Message::Text(req.to_string().into())).await.unwrap();
+    }
+    let mut answered = Vec::new();
+    let mut dropped = 0;
+    let mut last_png = Vec::new();
+    let r = tokio::time::timeout(Duration::from_secs(60), async {
+        while answered.last() != Some(&50) {
+            let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("the stream ended early") };
+            let h: Value = serde_json::from_str(&t).unwrap();
+            assert_eq!(h["type"], "frame", "{h}");
+            assert_eq!((h["width"].as_u64(), h["height"].as_u64()), (Some(160), Some(128)));
+            assert!(h["times"]["total_ms"].as_f64().unwrap() > 0.0);
+            dropped += h["dropped"].as_u64().unwrap();
+            answered.push(h["seq"].as_u64().unwrap());
+            let Some(Ok(Message::Binary(png))) = ws.next().await else { panic!("no image after the header") };
+            let img = image::load_from_memory(&png).unwrap().to_rgb8();
+            assert_eq!(img.dimensions(), (160, 128));
+            last_png = png.to_vec();
+        }
+    })
+    .await;
+    assert!(r.is_ok(), "the last request was not answered in 60 s; answered {answered:?}");
+    eprintln!("answered {answered:?}, {dropped} dropped");
+    assert!(answered.len() <= 10, "far fewer than 50 frames: {answered:?}");
+    assert!(answered.windows(2).all(|w| w[0] < w[1]), "answers in request order: {answered:?}");
+    assert_eq!(answered.len() as u64 + dropped, 50, "every request is answered or counted dropped");
+    let metric = metric(&srv, "srtf_stream_dropped_total").await.unwrap();
+    assert_eq!(metric, dropped as f64);
+
+    // The last answer is the frame of the last view.
+    let url =
+        srv.url(&format!("/v1/objects/{obj}/frame?azimuth=150&elevation=20&width=160&height=128&light=0.3,0.8,0.5,2"));
+    let r = srv.http.get(url).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.bytes().await.unwrap().to_vec(), last_png, "the stream's last frame is the GET frame of that view");
+
+    // A bad request: an error message, and the stream goes on.
+    ws.send(Message::Text(json!({"seq": 51, "object": obj, "elevation": 95}).to_string().into())).await.unwrap();
+    let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer") };
+    let e: Value = serde_json::from_str(&t).unwrap();
+    assert_eq!(
+        (e["type"].as_str(), e["seq"].as_u64(), e["code"].as_str()),
+        (Some("error"), Some(51), Some("invalid_parameter"))
+    );
+    assert_eq!(e["field"], "elevation");
+    ws.send(Message::Text(json!({"seq": 52, "object": "nope"}).to_string().into())).await.unwrap();
+    let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer") };
+    let e: Value = serde_json::from_str(&t).unwrap();
+    assert_eq!((e["seq"].as_u64(), e["code"].as_str()), (Some(52), Some("missing_field")));
+    ws.send(Message::Text(json!({"seq": 53, "object": obj, "width": 32, "height": 32}).to_string().into()))
+        .await
+        .unwrap();
+    let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer") };
+    let h: Value = serde_json::from_str(&t).unwrap();
+    assert_eq!((h["type"].as_str(), h["seq"].as_u64()), (Some("frame"), Some(53)));
+    assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))));
+    ws.close(None).await.ok();
+
+    // A plain GET is told it is a WebSocket.
+    let r = srv.http.get(srv.url("/v1/stream")).send().await.unwrap();
+    assert_eq!(r.status(), 400);
+    let p: Value = r.json().await.unwrap();
+    assert_eq!(p["code"], "websocket_required");
+    srv.stop().await;
+}
