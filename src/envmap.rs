@@ -189,6 +189,41 @@ impl Default for EnvSettings {
     }
 }
 
+/// A warm rectangular patch of a synthetic sky, equirectangular angles in
+/// radians ([`synthetic_sky`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkyPatch {
+    /// Polar angle of its centre (from +Y).
+    pub theta: f64,
+    /// Azimuth of its centre (`u = phi / 2 pi`).
+    pub phi: f64,
+    /// Half its extent in `theta`.
+    pub half_theta: f64,
+    /// Half its extent in `phi`.
+    pub half_phi: f64,
+    /// Radiance added inside it: red, 0.8 of it in green, none in blue.
+    pub radiance: f64,
+}
+
+/// A synthetic equirectangular sky for tests and benchmarks: a blue
+/// gradient brighter towards +Y (`0.3 + 0.2 cos theta`, `0.4 + 0.3 cos
+/// theta`, `0.6 + 0.5 cos theta`) plus a warm patch, sampled at pixel
+/// centres (row 0 at +Y, as [`project`] reads it).
+pub fn synthetic_sky(width: usize, height: usize, patch: SkyPatch) -> Image {
+    let mut data = Vec::with_capacity(width * height);
+    for y in 0..height {
+        for x in 0..width {
+            let theta = std::f64::consts::PI * (y as f64 + 0.5) / height as f64;
+            let phi = 2.0 * std::f64::consts::PI * (x as f64 + 0.5) / width as f64;
+            let up = theta.cos();
+            let inside = (theta - patch.theta).abs() < patch.half_theta && (phi - patch.phi).abs() < patch.half_phi;
+            let p = if inside { patch.radiance } else { 0.0 };
+            data.push([(0.3 + 0.2 * up + p) as f32, (0.4 + 0.3 * up + 0.8 * p) as f32, (0.6 + 0.5 * up) as f32]);
+        }
+    }
+    Image { width, height, data }
+}
+
 /// An environment as SH coefficients per channel, object (world) frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EnvSh {

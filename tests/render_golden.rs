@@ -22,7 +22,7 @@ use std::sync::atomic::AtomicBool;
 
 use glam::DVec3;
 use srtf::compress::{Options, compress};
-use srtf::envmap::{EnvSettings, project};
+use srtf::envmap::{EnvSettings, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::{Image, read_exr, write_exr};
 use srtf::mesh::builtin::torus;
@@ -40,22 +40,7 @@ fn golden(name: &str) -> PathBuf {
 }
 
 fn sky() -> Image {
-    let (w, h) = (64, 32);
-    let mut data = Vec::with_capacity(w * h);
-    for y in 0..h {
-        for x in 0..w {
-            let theta = std::f64::consts::PI * (y as f64 + 0.5) / h as f64;
-            let phi = 2.0 * std::f64::consts::PI * (x as f64 + 0.5) / w as f64;
-            let up = theta.cos();
-            let patch = if (theta - 0.6).abs() < 0.3 && (phi - 1.0).abs() < 0.4 { 6.0 } else { 0.0 };
-            data.push([
-                (0.3 + 0.2 * up + patch) as f32,
-                (0.4 + 0.3 * up + 0.8 * patch) as f32,
-                (0.6 + 0.5 * up) as f32,
-            ]);
-        }
-    }
-    Image { width: w, height: h, data }
+    synthetic_sky(64, 32, SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.3, half_phi: 0.4, radiance: 6.0 })
 }
 
 #[test]

@@ -20,7 +20,7 @@ use std::time::Duration;
 use glam::DVec3;
 use serde_json::json;
 use service_common::*;
-use srtf::envmap::{EnvSettings, WindowSpec};
+use srtf::envmap::{EnvSettings, SkyPatch, WindowSpec, synthetic_sky};
 use srtf::image_io::Image;
 use srtf::reference::DirectionalLight;
 use srtf::reference::mesh::MeshCamera;
@@ -29,22 +29,7 @@ use srtf::service::store::AssetKind;
 
 /// A sky: a bright warm patch and a blue gradient, equirectangular.
 fn sky() -> Image {
-    let (w, h) = (48, 24);
-    let mut data = Vec::with_capacity(w * h);
-    for y in 0..h {
-        for x in 0..w {
-            let theta = std::f64::consts::PI * (y as f64 + 0.5) / h as f64;
-            let phi = 2.0 * std::f64::consts::PI * (x as f64 + 0.5) / w as f64;
-            let up = theta.cos();
-            let patch = if (theta - 0.7).abs() < 0.35 && (phi - 1.2).abs() < 0.5 { 5.0 } else { 0.0 };
-            data.push([
-                (0.3 + 0.2 * up + patch) as f32,
-                (0.4 + 0.3 * up + 0.8 * patch) as f32,
-                (0.6 + 0.5 * up) as f32,
-            ]);
-        }
-    }
-    Image { width: w, height: h, data }
+    synthetic_sky(48, 24, SkyPatch { theta: 0.7, phi: 1.2, half_theta: 0.35, half_phi: 0.5, radiance: 5.0 })
 }
 
 struct Compared {

@@ -10,7 +10,7 @@
 use anyhow::{Context, Result, anyhow};
 use glam::DVec3;
 use srtf::compress::{Compressed, Format, Options, Quant, compress};
-use srtf::envmap::{EnvSettings, project};
+use srtf::envmap::{EnvSettings, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::{Image, encode_exr, encode_png};
 use srtf::object::{ObjectAsset, ObjectSettings};
@@ -105,25 +105,9 @@ pub fn run(a: Args) -> Result<()> {
             compress(&tables, Some(&material_id), &Options { quant: Quant::Fixed(Format::F32), ..Options::default() })?,
         ),
     ];
-    let env = {
-        // A sky with a warm sun patch, as in the GPU tests.
-        let (w, h) = (128, 64);
-        let mut data = Vec::with_capacity(w * h);
-        for y in 0..h {
-            for x in 0..w {
-                let theta = std::f64::consts::PI * (y as f64 + 0.5) / h as f64;
-                let phi = 2.0 * std::f64::consts::PI * (x as f64 + 0.5) / w as f64;
-                let up = theta.cos();
-                let sun = if (theta - 0.6).abs() < 0.2 && (phi - 1.0).abs() < 0.3 { 20.0 } else { 0.0 };
-                data.push([
-                    (0.3 + 0.2 * up + sun) as f32,
-                    (0.4 + 0.3 * up + 0.8 * sun) as f32,
-                    (0.6 + 0.5 * up) as f32,
-                ]);
-            }
-        }
-        project(&Image { width: w, height: h, data }, &EnvSettings::default())?
-    };
+    // A sky with a warm sun patch, as in the GPU tests.
+    let sun = SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.2, half_phi: 0.3, radiance: 20.0 };
+    let env = project(&synthetic_sky(128, 64, sun), &EnvSettings::default())?;
     let gpu = Gpu::start(&GpuOptions::default())?;
     let info = gpu.adapter_info().clone();
     let camera = framing_camera(&object.mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y);
