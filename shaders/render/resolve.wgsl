@@ -21,14 +21,13 @@
 @group(0) @binding(7) var output: texture_storage_2d<rgba32float, write>;
 
 @group(1) @binding(0) var<storage, read> material: Material;
-@group(1) @binding(1) var<storage, read> maps: array<u32>;
-@group(1) @binding(2) var<storage, read> weights: array<u32>;
-@group(1) @binding(3) var<storage, read> shell_sh: array<u32>;
-@group(1) @binding(4) var<storage, read> core_maps: array<u32>;
+// The packed codes of the four arrays (maps, weights, shell SH, core), one
+// after the other from the words `material.code_base`.
+@group(1) @binding(1) var<storage, read> codes: array<u32>;
 // The view-group table.
-@group(1) @binding(5) var<storage, read> ptable: array<u32>;
+@group(1) @binding(2) var<storage, read> ptable: array<u32>;
 // Per RGBA layer of each array, its four maps' scales then their offsets.
-@group(1) @binding(6) var<storage, read> layer_params: array<vec4<f32>>;
+@group(1) @binding(3) var<storage, read> layer_params: array<vec4<f32>>;
 
 // Taps of the bilinear lookups between sampled directions: 4 (bilinear,
 // the formulas of `srtf::compress::eval`) or 1 (the sample of largest
@@ -51,99 +50,26 @@ fn nearest(l: Lookup) -> Lookup {
 // Up to 32 terms x 3 channels.
 const MAX_SCALARS: u32 = 96u;
 
-fn decode(format: u32, w0: u32, w1: u32, w2: u32, w3: u32) -> vec4<f32> {
-    switch format {
+// The RGBA texel `t` (codes, before scale and offset) of array `a` (0 maps,
+// 1 weights, 2 shell SH, 3 core), decoded as the hardware would a texture
+// of its format.
+fn fetch(a: u32, t: u32) -> vec4<f32> {
+    let f = material.formats[a];
+    switch f {
         case 0u: {
-            return unpack4x8unorm(w0);
+            return unpack4x8unorm(codes[material.code_base[a] + t]);
         }
         case 1u: {
-            return vec4<f32>(unpack2x16unorm(w0), unpack2x16unorm(w1));
+            let b = material.code_base[a] + 2u * t;
+            return vec4<f32>(unpack2x16unorm(codes[b]), unpack2x16unorm(codes[b + 1u]));
         }
         case 2u: {
-            return vec4<f32>(unpack2x16float(w0), unpack2x16float(w1));
+            let b = material.code_base[a] + 2u * t;
+            return vec4<f32>(unpack2x16float(codes[b]), unpack2x16float(codes[b + 1u]));
         }
         default: {
-            return vec4<f32>(bitcast<f32>(w0), bitcast<f32>(w1), bitcast<f32>(w2), bitcast<f32>(w3));
-        }
-    }
-}
-
-// Words per RGBA texel of a format.
-fn words(format: u32) -> u32 {
-    switch format {
-        case 0u: {
-            return 1u;
-        }
-        case 1u, 2u: {
-            return 2u;
-        }
-        default: {
-            return 4u;
-        }
-    }
-}
-
-// The RGBA texel `t` (codes, before scale and offset) of each array.
-fn fetch_maps(t: u32) -> vec4<f32> {
-    let f = material.formats.x;
-    let b = t * words(f);
-    switch f {
-        case 0u: {
-            return decode(f, maps[b], 0u, 0u, 0u);
-        }
-        case 1u, 2u: {
-            return decode(f, maps[b], maps[b + 1u], 0u, 0u);
-        }
-        default: {
-            return decode(f, maps[b], maps[b + 1u], maps[b + 2u], maps[b + 3u]);
-        }
-    }
-}
-
-fn fetch_weights(t: u32) -> vec4<f32> {
-    let f = material.formats.y;
-    let b = t * words(f);
-    switch f {
-        case 0u: {
-            return decode(f, weights[b], 0u, 0u, 0u);
-        }
-        case 1u, 2u: {
-            return decode(f, weights[b], weights[b + 1u], 0u, 0u);
-        }
-        default: {
-            return decode(f, weights[b], weights[b + 1u], weights[b + 2u], weights[b + 3u]);
-        }
-    }
-}
-
-fn fetch_sh(t: u32) -> vec4<f32> {
-    let f = material.formats.z;
-    let b = t * words(f);
-    switch f {
-        case 0u: {
-            return decode(f, shell_sh[b], 0u, 0u, 0u);
-        }
-        case 1u, 2u: {
-            return decode(f, shell_sh[b], shell_sh[b + 1u], 0u, 0u);
-        }
-        default: {
-            return decode(f, shell_sh[b], shell_sh[b + 1u], shell_sh[b + 2u], shell_sh[b + 3u]);
-        }
-    }
-}
-
-fn fetch_core(t: u32) -> vec4<f32> {
-    let f = material.formats.w;
-    let b = t * words(f);
-    switch f {
-        case 0u: {
-            return decode(f, core_maps[b], 0u, 0u, 0u);
-        }
-        case 1u, 2u: {
-            return decode(f, core_maps[b], core_maps[b + 1u], 0u, 0u);
-        }
-        default: {
-            return decode(f, core_maps[b], core_maps[b + 1u], core_maps[b + 2u], core_maps[b + 3u]);
+            let b = material.code_base[a] + 4u * t;
+            return bitcast<vec4<f32>>(vec4<u32>(codes[b], codes[b + 1u], codes[b + 2u], codes[b + 3u]));
         }
     }
 }
@@ -161,7 +87,7 @@ fn offsets(base: u32, layer: u32) -> vec4<f32> {
 // f_core(t, view sample v), RGB (one layer per view).
 fn core_at(texel: u32, v: u32) -> vec3<f32> {
     let nt = material.grid.x * material.grid.y;
-    let code = fetch_core(v * nt + texel);
+    let code = fetch(3u, v * nt + texel);
     return (offsets(material.params.w, v) + scales(material.params.w, v) * code).xyz;
 }
 
@@ -185,7 +111,7 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
         for (var c = 0u; c < 4u; c++) {
             let a = ls.weights[c];
             if a != 0.0 {
-                acc += a * fetch_weights(layer + ls.samples[c]);
+                acc += a * fetch(1u, layer + ls.samples[c]);
             }
         }
         let w4 = offsets(material.params.y, v * wl + q) * wsum + scales(material.params.y, v * wl + q) * acc;
@@ -202,7 +128,7 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
     let ms = material.scalars.x;
     let ml = (ms + 3u) / 4u;
     for (var q = 0u; q < ml; q++) {
-        let code = fetch_maps((g * ml + q) * nt + texel);
+        let code = fetch(0u, (g * ml + q) * nt + texel);
         let e4 = offsets(material.params.x, g * ml + q) + scales(material.params.x, g * ml + q) * code;
         for (var lane = 0u; lane < 4u; lane++) {
             let s = q * 4u + lane;
@@ -330,7 +256,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
             let v = views.samples[c];
             var acc = vec3<f32>(0.0);
             for (var q = 0u; q < sl; q++) {
-                let code = fetch_sh((v * sl + q) * nt + texel);
+                let code = fetch(2u, (v * sl + q) * nt + texel);
                 let val = offsets(material.params.z, v * sl + q) + scales(material.params.z, v * sl + q) * code;
                 for (var lane = 0u; lane < 4u; lane++) {
                     let s = q * 4u + lane;

@@ -71,6 +71,8 @@ struct Material {
     terms: vec4<u32>,
     // Formats of maps, weights, shell SH, core.
     formats: vec4<u32>,
+    // Word offsets of their codes in the one code buffer.
+    code_base: vec4<u32>,
     // Offsets (vec4s into `layer_params`) of the per-layer scales and
     // offsets of maps, weights, shell SH, core.
     params: vec4<u32>,

@@ -99,6 +99,7 @@ struct MaterialU {
     grid: [u32; 4],
     terms: [u32; 4],
     formats: [u32; 4],
+    code_base: [u32; 4],
     params: [u32; 4],
     scalars: [u32; 4],
     misc: [u32; 4],
@@ -349,9 +350,6 @@ impl Renderer {
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
                 storage(3, S::COMPUTE, true),
-                storage(4, S::COMPUTE, true),
-                storage(5, S::COMPUTE, true),
-                storage(6, S::COMPUTE, true),
             ],
         );
         let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
@@ -482,10 +480,19 @@ impl Renderer {
             }
         }
         let groups: Vec<u32> = (0..m.view_n * m.view_n).map(|v| m.group_of(v) as u32).collect();
+        // The four arrays' codes in one buffer (each a whole number of words).
+        let mut codes: Vec<u8> = Vec::new();
+        let mut code_base = [0u32; 4];
+        for (i, a) in arrays.iter().enumerate() {
+            code_base[i] = (codes.len() / 4) as u32;
+            codes.extend_from_slice(&a.texels);
+            codes.resize(codes.len().next_multiple_of(4), 0);
+        }
         let uniform = MaterialU {
             grid: [m.texels[0] as u32, m.texels[1] as u32, m.view_n as u32, m.light_n as u32],
             terms: [m.k as u32, mc as u32, wc as u32, (m.bands * m.bands) as u32],
             formats: arrays.map(|a| format_code(a.format)),
+            code_base,
             params: param_base,
             scalars: arrays.map(|a| a.shape.scalars as u32),
             misc: [0, 0, 0, 0],
@@ -497,11 +504,8 @@ impl Renderer {
             usage: wgpu::BufferUsages::STORAGE,
         });
         let none = wgpu::BufferUsages::empty();
-        let bufs: Vec<wgpu::Buffer> = ["shell maps", "shell weights", "shell sh", "core"]
-            .iter()
-            .zip(arrays)
-            .map(|(label, a)| storage_buffer(device, label, &a.texels, none))
-            .collect();
+
+        let codes_buf = storage_buffer(device, "material codes", &codes, none);
         let meta_buf = storage_buffer(device, "material view groups", bytemuck::cast_slice(&groups), none);
         let params_buf = storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none);
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -509,10 +513,7 @@ impl Renderer {
             layout: &self.material_layout,
             entries: &entries(&[
                 ubuf.as_entire_binding(),
-                bufs[0].as_entire_binding(),
-                bufs[1].as_entire_binding(),
-                bufs[2].as_entire_binding(),
-                bufs[3].as_entire_binding(),
+                codes_buf.as_entire_binding(),
                 meta_buf.as_entire_binding(),
                 params_buf.as_entire_binding(),
             ]),
@@ -522,7 +523,7 @@ impl Renderer {
         // core's 3 maps take a 4-lane layer) and the view-group table.
         let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>()
             + (layer_params.len() * 16 + groups.len() * 4) as u64;
-        let mut buffers = bufs;
+        let mut buffers = vec![codes_buf];
         buffers.push(ubuf);
         buffers.push(meta_buf);
         buffers.push(params_buf);
