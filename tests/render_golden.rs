@@ -18,22 +18,18 @@
 //!   rasterisation of pixels whose centre sits on a silhouette edge.
 
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 
 use glam::DVec3;
 use srtf::compress::{Options, compress};
 use srtf::envmap::{EnvSettings, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::{Image, read_exr, write_exr};
-use srtf::mesh::builtin::torus;
-use srtf::object::{ObjectAsset, ObjectSettings};
 use srtf::reference::DirectionalLight;
 use srtf::reference::mesh::MeshCamera;
 use srtf::render::gpu::Renderer;
 use srtf::render::{FrameParams, Mode};
-use srtf::scene::HomogeneousCore;
-use srtf::transport::{Precompute, Settings};
-use srtf::volume::presets::{PresetSpec, build};
+
+mod render_common;
 
 fn golden(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name)
@@ -46,31 +42,8 @@ fn sky() -> Image {
 #[test]
 fn torus_in_both_modes_matches_the_golden_images() {
     let Some(gpu) = Gpu::start_for_test("render_golden", &GpuOptions::default()) else { return };
-    let vol = build(&PresetSpec::Jade { seed: 5, dims: Some([16, 16, 8]), voxel_size_mm: Some(0.1) }).unwrap();
-    let s = Settings {
-        texels: [8, 8],
-        view_n: 8,
-        light_n: 8,
-        photons: 100,
-        light_group: 64,
-        batches: 4,
-        direct_samples: 1,
-        seed: 3,
-        max_order: 0,
-    };
-    let tables = Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
-    let (mesh, _) = torus(6.0, 2.5, 64, 32).unwrap();
-    let core = HomogeneousCore::measured("marble", 0.0).unwrap();
-    let object = ObjectAsset::precompute(
-        mesh,
-        &tables,
-        "jade",
-        &core,
-        &ObjectSettings::default(),
-        &|_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
+    let tables = render_common::jade_tables();
+    let object = render_common::jade_torus(&tables);
     let material = compress(&tables, None, &Options::default()).unwrap();
     let camera = MeshCamera::Perspective {
         position: DVec3::new(3.0, 13.0, 19.0),

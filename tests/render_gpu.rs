@@ -11,61 +11,29 @@
 //! arithmetic against f64).
 
 use std::sync::OnceLock;
-use std::sync::atomic::AtomicBool;
 
 use glam::DVec3;
 use srtf::compress::{Compressed, Format, Options, Quant, compress};
 use srtf::envmap::{EnvSettings, EnvSh, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::Image;
-use srtf::mesh::builtin::torus;
-use srtf::object::{ObjectAsset, ObjectSettings};
+use srtf::object::ObjectAsset;
 use srtf::reference::DirectionalLight;
 use srtf::reference::mesh::MeshCamera;
 use srtf::render::gpu::Renderer;
 use srtf::render::{FrameParams, Mode, cpu, framing_camera};
-use srtf::scene::HomogeneousCore;
 use srtf::transport::material::Tables;
-use srtf::transport::{Precompute, Settings};
-use srtf::volume::presets::{PresetSpec, build};
 
-/// A small jade material: 8 x 8 texels, 8 x 8 directions, low photon count
-/// (noise does not matter here: both renderers see the same tables).
+mod render_common;
+
 fn tables() -> &'static Tables {
     static T: OnceLock<Tables> = OnceLock::new();
-    T.get_or_init(|| {
-        let vol = build(&PresetSpec::Jade { seed: 5, dims: Some([16, 16, 8]), voxel_size_mm: Some(0.1) }).unwrap();
-        let s = Settings {
-            texels: [8, 8],
-            view_n: 8,
-            light_n: 8,
-            photons: 100,
-            light_group: 64,
-            batches: 4,
-            direct_samples: 1,
-            seed: 3,
-            max_order: 0,
-        };
-        Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
-    })
+    T.get_or_init(render_common::jade_tables)
 }
 
 fn object() -> &'static ObjectAsset {
     static O: OnceLock<ObjectAsset> = OnceLock::new();
-    O.get_or_init(|| {
-        let (mesh, _) = torus(6.0, 2.5, 64, 32).unwrap();
-        let core = HomogeneousCore::measured("marble", 0.0).unwrap();
-        ObjectAsset::precompute(
-            mesh,
-            tables(),
-            "jade-test",
-            &core,
-            &ObjectSettings::default(),
-            &|_| {},
-            &AtomicBool::new(false),
-        )
-        .unwrap()
-    })
+    O.get_or_init(|| render_common::jade_torus(tables()))
 }
 
 fn compressed(quant: Quant) -> Compressed {
