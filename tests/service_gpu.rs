@@ -291,3 +291,53 @@ async fn a_full_gpu_queue_is_503_with_retry_after() {
     assert!(ok >= 1 && busy >= 1, "{ok} ok, {busy} busy");
     srv.stop().await;
 }
+
+/// A frame whose request went away before the renderer reached it (a
+/// client that hung up, a request past its time limit) is skipped, not
+/// rendered, and counted; a frame whose request still waits is rendered.
+/// Deterministic: the first ticket's guard is dropped before submission.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_abandoned_frame_is_skipped_by_the_renderer() {
+    use srtf::service::render::{Prepared, Ticket};
+    use std::sync::Arc;
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |_| {}).await;
+    if !on_gpu(&srv, "an_abandoned_frame_is_skipped_by_the_renderer").await {
+        return;
+    }
+    let (obj, _, cmp) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let store = srv.service.state.store.clone();
+    let (object, _) = srtf::object::ObjectAsset::decode(&store.read(AssetKind::Object, &obj).unwrap()).unwrap();
+    let (material, _) = srtf::compress::Compressed::decode(&store.read(AssetKind::Compressed, &cmp).unwrap()).unwrap();
+    let params = FrameParams::local(
+        srtf::render::framing_camera(&object.mesh, DVec3::Z, DVec3::Y),
+        64,
+        64,
+        DirectionalLight { direction: DVec3::Z, irradiance: [2.0; 3] },
+    );
+    let (object, material) = (Arc::new(object), Arc::new(material));
+    let prepared = |ticket: Ticket| Prepared {
+        object_id: obj.clone(),
+        material_id: cmp.clone(),
+        object: object.clone(),
+        material: material.clone(),
+        params: params.clone(),
+        ticket,
+    };
+    let metrics = srv.service.state.metrics.clone();
+    let renderer = srv.service.state.renderer.clone();
+
+    let gone = Ticket::new(Some(metrics.clone()));
+    drop(gone.guard());
+    let skipped = renderer.render(prepared(gone)).await;
+    assert!(skipped.is_err(), "an abandoned frame is not rendered");
+    assert_eq!(metric(&srv, "srtf_frames_abandoned_total").await, Some(1.0));
+    assert_eq!(metric(&srv, "srtf_gpu_uploads_total{kind=\"object\"}").await, None, "nothing was uploaded for it");
+
+    let waiting = Ticket::new(Some(metrics));
+    let _guard = waiting.guard();
+    let frame = renderer.render(prepared(waiting)).await.expect("a waited-for frame renders");
+    assert!(frame.image.data.iter().any(|p| p[0] > 0.0), "the frame is lit");
+    assert_eq!(metric(&srv, "srtf_frames_abandoned_total").await, Some(1.0));
+    srv.stop().await;
+}

@@ -98,3 +98,57 @@ async fn killed_mid_job_and_restarted() {
     child.kill().unwrap();
     child.wait().unwrap();
 }
+
+/// SIGTERM: the service stops accepting, checkpoints the running job and
+/// exits cleanly within a bounded time; after a restart the job resumes
+/// from its checkpoints (nothing finished is computed again) and finishes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_checkpoints_the_running_job_and_exits() {
+    let dir = tempfile::tempdir().unwrap();
+    let http = reqwest::Client::new();
+    let (mut child, base) = spawn(dir.path());
+    let (st, vol) = post_json(&http, &format!("{base}/v1/volumes"), &tiny_volume()).await;
+    assert_eq!(st, 201, "{vol}");
+    let vid = vol["id"].as_str().unwrap().to_string();
+    let slow = json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 3000, "batches": 4, "light_group": 2});
+    let (st, sub) = post_json(&http, &format!("{base}/v1/materials"), &json!({"volume": vid, "settings": slow})).await;
+    assert_eq!(st, 202);
+    let jid = sub["job"]["id"].as_str().unwrap().to_string();
+    let ckpt = dir.path().join("checkpoints").join(&jid);
+    let t0 = Instant::now();
+    loop {
+        let (_, j) = get_json(&http, &format!("{base}/v1/jobs/{jid}")).await;
+        assert_ne!(j["state"], "done", "the slow job finished before the signal; make it slower");
+        if j["state"] == "running" && units(&ckpt) >= 1 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(40), "the slow job never got going: {j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let before = units(&ckpt);
+    let term = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(term.success());
+    let t1 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t1.elapsed() < Duration::from_secs(30), "srtf serve did not exit within 30 s of SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    eprintln!("exited {:.2} s after SIGTERM: {status}", t1.elapsed().as_secs_f64());
+    assert!(status.success(), "a graceful shutdown exits 0: {status}");
+    let saved = units(&ckpt);
+    assert!(saved >= before, "the checkpoints are kept: {saved} units, {before} before the signal");
+
+    let (mut child, base) = spawn(dir.path());
+    let (st, j) = get_json(&http, &format!("{base}/v1/jobs/{jid}")).await;
+    assert_eq!(st, 200);
+    assert!(["queued", "running"].contains(&j["state"].as_str().unwrap()), "queued again after the restart: {j}");
+    assert!(j["error"].as_str().unwrap_or("").contains("shutdown"), "the record says why: {j}");
+    let j = wait_job(&http, &base, &jid, Duration::from_secs(90)).await;
+    assert_eq!(j["state"], "done", "{j}");
+    assert!(!ckpt.exists(), "checkpoints are removed once the job is done");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}

@@ -2,11 +2,11 @@
 //!
 //! The first line printed is the address (`srtf serving on http://HOST:PORT
 //! ...`). At the first start on a data directory the demo is queued as
-//! ordinary jobs ([`demo_stages`]): a quick jade material and its torus
+//! ordinary jobs ([`demo_items`]): a quick jade material and its torus
 //! first, so that the browser client at the address shows a translucent
-//! object about a minute after start on two cores (the page shows the
-//! jobs' progress meanwhile), then the README's budget, whose torus the
-//! client switches to when it is done (unless an object was picked).
+//! object about half a minute after start on two cores (the page shows the
+//! jobs' progress meanwhile), then a quick marble shape, then both at the
+//! README's budget; the client shows the newest object until one is picked.
 
 use anyhow::{Context, Result};
 use srtf::service::jobs::{JobSpec, JobState, MeshSource, Submitted};
@@ -37,8 +37,8 @@ pub struct Args {
     /// Frames rendered at once.
     #[arg(long, default_value_t = 2)]
     pub renders: usize,
-    /// Do not seed the demo (jade materials, jade tori over marble: a quick
-    /// preview first, then the README's budget).
+    /// Do not seed the demo (a jade torus and a marble shape over marble
+    /// cores: quick previews first, then the README's budget).
     #[arg(long)]
     pub no_demo: bool,
     /// Which renderer serves frames: auto (the GPU if an adapter is found,
@@ -72,22 +72,50 @@ pub struct Args {
 /// Marker written once the demo's jobs are submitted.
 const DEMO_MARKER: &str = "demo-seeded";
 
-/// The demo's materials, in order: a quick preview (32 x 32 texels, 6 x 6
+/// The demo's transport budgets: a quick preview (32 x 32 texels, 6 x 6
 /// directions, 600 photons per light: about 15 s, and its torus about as
 /// long again, on two loaded cores, so a translucent object shows within a
 /// minute of the first start), then the README's budget (2000 photons per
 /// light over the default 64 x 64 texels and 8 x 8 directions: about 4
-/// minutes there), whose torus the client then shows instead.
-fn demo_stages() -> [(&'static str, srtf::transport::Settings); 2] {
+/// minutes there).
+fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
     let d = srtf::transport::Settings::default();
     let quick =
         srtf::transport::Settings { texels: [32, 32], view_n: 6, light_n: 6, photons: 600, light_group: 36, ..d };
     [("quick preview", quick), ("demo", srtf::transport::Settings { photons: 2000, ..d })]
 }
 
-/// Queues the demo as ordinary jobs: for each of [`demo_stages`], the jade
-/// preset's material, then a jade torus over a marble core made of it.
-/// Runs on its own thread; idempotent (deterministic job keys), and
+/// One demo object: a preset material on a built-in mesh over a marble core.
+struct DemoItem {
+    /// What the jobs are called, e.g. "jade torus".
+    name: &'static str,
+    /// The preset, as JSON (`{"name": "jade", "seed": 1}`).
+    preset: serde_json::Value,
+    /// The built-in mesh.
+    mesh: &'static str,
+    /// Index into [`demo_budgets`].
+    budget: usize,
+}
+
+/// The demo, in the order it is queued: the quick jade torus first (it is
+/// what a newcomer sees first), a quick marble shape (the 35k-vertex
+/// built-in, homogeneous marble over a marble core), then both at the
+/// README's budget, the jade torus last so that it is the newest object,
+/// which the client shows until one is picked.
+fn demo_items() -> Vec<DemoItem> {
+    let jade = || serde_json::json!({"name": "jade", "seed": 1});
+    let marble = || serde_json::json!({"name": "homogeneous", "material": "marble"});
+    vec![
+        DemoItem { name: "jade torus", preset: jade(), mesh: "torus", budget: 0 },
+        DemoItem { name: "marble shape", preset: marble(), mesh: "shape", budget: 0 },
+        DemoItem { name: "marble shape", preset: marble(), mesh: "shape", budget: 1 },
+        DemoItem { name: "jade torus", preset: jade(), mesh: "torus", budget: 1 },
+    ]
+}
+
+/// Queues the demo as ordinary jobs ([`demo_items`]): for each item its
+/// material, then, once that is done, its object. Runs on its own thread;
+/// idempotent (deterministic job keys and content-addressed volumes), and
 /// skipped once the marker file exists.
 fn seed_demo(service: Service) {
     let st = &service.state;
@@ -95,22 +123,25 @@ fn seed_demo(service: Service) {
     if marker.exists() {
         return;
     }
+    let budgets = demo_budgets();
     let run = || -> Result<()> {
-        let spec: srtf::volume::presets::PresetSpec =
-            serde_json::from_value(serde_json::json!({"name": "jade", "seed": 1}))?;
-        let vol = srtf::volume::presets::build(&spec)?;
-        let bytes = srtf::volume::format::encode(&vol, Some(&serde_json::to_string(&spec)?));
-        let params =
-            serde_json::json!({"source": "preset", "preset": spec, "dims": vol.dims, "voxel_size_mm": vol.voxel_size});
-        let v = st.store.put(AssetKind::Volume, &bytes, "jade (demo)", params)?;
-        for (label, settings) in demo_stages() {
+        for item in demo_items() {
+            let (label, settings) = budgets[item.budget].clone();
+            let spec: srtf::volume::presets::PresetSpec = serde_json::from_value(item.preset.clone())?;
+            let vol = srtf::volume::presets::build(&spec)?;
+            let bytes = srtf::volume::format::encode(&vol, Some(&serde_json::to_string(&spec)?));
+            let params = serde_json::json!({
+                "source": "preset", "preset": spec, "dims": vol.dims, "voxel_size_mm": vol.voxel_size
+            });
+            let material_name = item.name.split(' ').next().unwrap_or(item.name);
+            let v = st.store.put(AssetKind::Volume, &bytes, &format!("{material_name} (demo)"), params)?;
             let job = match st
                 .jobs
-                .submit(JobSpec::Material { volume: v.id.clone(), settings }, &format!("jade ({label})"))?
+                .submit(JobSpec::Material { volume: v.id.clone(), settings }, &format!("{material_name} ({label})"))?
             {
                 Submitted::Existing(j) | Submitted::Pending(j) => j.record.id,
             };
-            tracing::info!(job = %job, "demo: jade material ({label}) queued");
+            tracing::info!(job = %job, "demo: {material_name} material ({label}) queued");
             let material = loop {
                 let Some(j) = st.jobs.get(&job)? else { anyhow::bail!("demo job vanished") };
                 match j.record.state {
@@ -126,13 +157,13 @@ fn seed_demo(service: Service) {
             };
             let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).context("marble core")?;
             let spec = JobSpec::Object {
-                mesh: MeshSource::Builtin("torus".into()),
+                mesh: MeshSource::Builtin(item.mesh.into()),
                 material,
                 core,
                 settings: srtf::object::ObjectSettings::default(),
             };
-            st.jobs.submit(spec, &format!("jade torus ({label})"))?;
-            tracing::info!("demo: jade torus ({label}) queued");
+            st.jobs.submit(spec, &format!("{} ({label})", item.name))?;
+            tracing::info!("demo: {} ({label}) queued", item.name);
         }
         std::fs::write(&marker, b"the demo jobs were submitted\n")?;
         Ok(())

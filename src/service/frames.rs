@@ -249,6 +249,8 @@ pub async fn render_with(
         })?
         .map_err(ApiError::internal)?;
     let (s2, id2) = (s.clone(), id.to_string());
+    let ticket = super::render::Ticket::new(Some(s.metrics.clone()));
+    let _waiting = ticket.guard();
     let prepared = blocking(move || {
         let loaded = s2.cache.get(&s2.store, &id2)?;
         let sh = match env {
@@ -270,6 +272,7 @@ pub async fn render_with(
             object: loaded.object.clone(),
             material: loaded.material.clone(),
             params,
+            ticket,
         })
     })
     .await?;

@@ -166,6 +166,9 @@ impl FrameRenderer for GpuFrames {
         let gauge = self.resident_bytes.clone();
         let metrics = self.metrics.clone();
         let job = move |ctx: &crate::gpu::GpuContext| -> Result<crate::render::gpu::GpuFrame, FrameError> {
+            if frame.ticket.abandoned() {
+                return Err(FrameError::Failed("abandoned by its request".into()));
+            }
             let t0 = std::time::Instant::now();
             let mut lru = resident.lock().unwrap();
             let material = match lru.get(&frame.material_id) {

@@ -60,6 +60,7 @@ struct Series {
     gpu_evictions: u64,
     renderer: String,
     stream_dropped: u64,
+    frames_abandoned: u64,
 }
 
 /// The service's metrics.
@@ -130,6 +131,11 @@ impl Metrics {
         self.series.lock().unwrap().stream_dropped += n;
     }
 
+    /// Counts frames skipped because their request went away before they were rendered.
+    pub fn frame_abandoned(&self) {
+        self.series.lock().unwrap().frames_abandoned += 1;
+    }
+
     /// The text exposition.
     pub fn render(&self) -> String {
         let mut o = String::new();
@@ -173,6 +179,9 @@ impl Metrics {
         o.push_str("# HELP srtf_stream_dropped_total Stream view requests replaced before rendering.\n");
         o.push_str("# TYPE srtf_stream_dropped_total counter\n");
         let _ = writeln!(o, "srtf_stream_dropped_total {}", s.stream_dropped);
+        o.push_str("# HELP srtf_frames_abandoned_total Frames skipped: their request went away first.\n");
+        o.push_str("# TYPE srtf_frames_abandoned_total counter\n");
+        let _ = writeln!(o, "srtf_frames_abandoned_total {}", s.frames_abandoned);
         o.push_str("# HELP srtf_http_requests_total HTTP requests, by method, route and status.\n");
         o.push_str("# TYPE srtf_http_requests_total counter\n");
         for ((m, r, st), n) in &s.requests {

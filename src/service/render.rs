@@ -231,6 +231,49 @@ pub struct Prepared {
     pub material: Arc<Compressed>,
     /// The renderer's parameters.
     pub params: crate::render::FrameParams,
+    /// Whether the request went away before the frame was rendered.
+    pub ticket: Ticket,
+}
+
+/// Tells a renderer whether anyone still waits for a frame. The request
+/// holds the [`Ticket::guard`]; when its future is dropped (a client that
+/// hung up, a request past its time limit) the guard marks the ticket, and
+/// a renderer that has not started the frame yet skips it
+/// ([`Ticket::abandoned`]) instead of spending the GPU on it.
+#[derive(Clone)]
+pub struct Ticket {
+    gone: Arc<std::sync::atomic::AtomicBool>,
+    metrics: Option<Arc<super::metrics::Metrics>>,
+}
+
+/// Marks its [`Ticket`] abandoned when dropped.
+pub struct TicketGuard(Arc<std::sync::atomic::AtomicBool>);
+
+impl Drop for TicketGuard {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+impl Ticket {
+    /// A ticket counting skipped frames in `metrics`.
+    pub fn new(metrics: Option<Arc<super::metrics::Metrics>>) -> Ticket {
+        Ticket { gone: Default::default(), metrics }
+    }
+
+    /// The guard the request keeps while it waits.
+    pub fn guard(&self) -> TicketGuard {
+        TicketGuard(self.gone.clone())
+    }
+
+    /// True (and counted) if the requester is gone: the renderer skips the frame.
+    pub fn abandoned(&self) -> bool {
+        let gone = self.gone.load(std::sync::atomic::Ordering::Relaxed);
+        if gone && let Some(m) = &self.metrics {
+            m.frame_abandoned();
+        }
+        gone
+    }
 }
 
 /// A rendered frame.
@@ -275,7 +318,12 @@ impl FrameRenderer for CpuTwin {
         Box::pin(async move {
             let t0 = std::time::Instant::now();
             let image = tokio::task::spawn_blocking(move || {
-                crate::render::cpu::render(&frame.object, &frame.material, &frame.params).map(|f| f.image)
+                if frame.ticket.abandoned() {
+                    return Err(FrameError::Failed("abandoned by its request".into()));
+                }
+                crate::render::cpu::render(&frame.object, &frame.material, &frame.params)
+                    .map(|f| f.image)
+                    .map_err(FrameError::from)
             })
             .await
             .map_err(|e| FrameError::Failed(e.to_string()))??;
