@@ -43,10 +43,16 @@ enum BenchCommand {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    // Logs go to stderr, filtered by RUST_LOG (default info). With
+    // SRTF_LOG_FORMAT=json each event is one JSON object per line (its
+    // span fields included, e.g. the request id), for log collectors.
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let logs = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    if std::env::var("SRTF_LOG_FORMAT").is_ok_and(|f| f.eq_ignore_ascii_case("json")) {
+        logs.json().with_current_span(true).with_span_list(false).init();
+    } else {
+        logs.init();
+    }
     match Cli::parse().command {
         Command::Precompute(a) => cli::precompute::run(*a),
         Command::Reference(a) => cli::reference::run(a),

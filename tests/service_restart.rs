@@ -152,3 +152,50 @@ async fn sigterm_checkpoints_the_running_job_and_exits() {
     child.kill().unwrap();
     child.wait().unwrap();
 }
+
+/// Structured logs: with `SRTF_LOG_FORMAT=json` every log line of the real
+/// binary is a JSON object, and a request's line carries its request id
+/// (the client's `x-request-id`, echoed in the response) with the route's
+/// method, path and status.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn json_logs_carry_the_request_id() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_srtf"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--no-demo", "--renderer", "cpu", "--data"])
+        .arg(dir.path())
+        .env("RUST_LOG", "info")
+        .env("SRTF_LOG_FORMAT", "json")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("srtf serve starts");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = line.split("http://").nth(1).and_then(|s| s.split_whitespace().next()).unwrap().to_string();
+    let http = reqwest::Client::new();
+    let r = http.get(format!("http://{addr}/v1/jobs/nope")).header("x-request-id", "probe-7f3a").send().await.unwrap();
+    assert_eq!(r.status(), 404);
+    assert_eq!(r.headers()["x-request-id"], "probe-7f3a");
+    let r = http.get(format!("http://{addr}/healthz")).send().await.unwrap();
+    let generated = r.headers()["x-request-id"].to_str().unwrap().to_string();
+    assert!(!generated.is_empty(), "an id is made when the client sends none");
+    Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    let out = child.wait_with_output().unwrap();
+    let logs = String::from_utf8_lossy(&out.stderr);
+    let mut events = Vec::new();
+    for l in logs.lines().filter(|l| l.starts_with('{')) {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"));
+        events.push(v);
+    }
+    assert!(events.len() >= 3, "start, two requests, shutdown: {logs}");
+    let of = |id: &str| events.iter().find(|e| e["span"]["id"] == id && e["fields"]["message"] == "request").cloned();
+    let probe = of("probe-7f3a").unwrap_or_else(|| panic!("no request line with the id: {logs}"));
+    assert_eq!(probe["fields"]["status"], 404, "{probe}");
+    assert_eq!(probe["span"]["path"], "/v1/jobs/nope", "{probe}");
+    assert_eq!(probe["span"]["method"], "GET", "{probe}");
+    assert!(of(&generated).is_some(), "the generated id {generated} is logged too: {logs}");
+    assert!(
+        events.iter().any(|e| e["fields"]["message"].as_str().is_some_and(|m| m.contains("shutdown requested"))),
+        "SIGTERM is logged: {logs}"
+    );
+}
