@@ -144,3 +144,57 @@ async fn scene_documents_render_as_the_equivalent_query() {
     assert_eq!(r.status(), 404);
     srv.stop().await;
 }
+
+/// The service's frame of a scene document matches `srtf render` of the
+/// same document on the same assets: the service's stored material and
+/// object, given to the CLI as files. Both compress the material with the
+/// default settings and render on the same device, so they must agree to
+/// the renderer's own precision (1e-4 relative RMS; measured on llvmpipe:
+/// bit-identical); any drift in framing, lights, exposure or compression between
+/// the two paths shows up far above that.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_served_frame_matches_the_cli_render_of_the_same_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |_| {}).await;
+    let (obj, mat, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let blob = |id: &str| dir.path().join("blobs").join(&id[..2]).join(id);
+    let doc = json!({
+        "version": 1,
+        "lights": [{"type": "directional", "direction": [0.3, 0.8, 0.5], "irradiance": [2.0, 1.5, 1.0]}],
+        "camera": {"type": "orthographic", "direction": [0.2, 0.1, 1.0]},
+        "image": {"width": 72, "height": 56, "exposure": 0.5},
+        "gpu": {"shadows": false}
+    });
+    let (st, body) = post(&srv, &obj, &doc, "image/x-exr").await;
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
+    let served = srtf::envmap::decode(&body, None).unwrap();
+
+    let mut cli_doc = doc.clone();
+    cli_doc["material"] = json!({"asset": blob(&mat)});
+    cli_doc["core"] = json!({"measured": "marble"});
+    cli_doc["object"] = json!({"type": "asset", "file": blob(&obj)});
+    let scene = dir.path().join("scene.json");
+    std::fs::write(&scene, serde_json::to_vec_pretty(&cli_doc).unwrap()).unwrap();
+    let out = dir.path().join("cli.exr");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_srtf"))
+        .args(["render", "--scene"])
+        .arg(&scene)
+        .arg("-o")
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "srtf render: {}", String::from_utf8_lossy(&run.stderr));
+    let cli = srtf::image_io::read_exr(&out).unwrap();
+    assert_eq!((cli.width, cli.height), (served.width, served.height));
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (a, b) in served.data.iter().flatten().zip(cli.data.iter().flatten()) {
+        assert!(a.is_finite(), "served EXR values are finite");
+        num += (*a as f64 - *b as f64).powi(2);
+        den += (*b as f64).powi(2);
+    }
+    let rel = (num / den).sqrt();
+    eprintln!("served vs CLI: relative RMS {rel:.2e} over {} pixels", served.data.len());
+    assert!(den > 0.0 && rel < 1e-4, "served vs CLI: relative RMS {rel:.2e}");
+    srv.stop().await;
+}
