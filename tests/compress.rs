@@ -684,3 +684,89 @@ fn curve_of_a_material_file() {
         }
     }
 }
+
+/// What the environment shell's SH truncation costs a frame, as opposed to
+/// the function: the shell term under an environment is the integral of
+/// `f_shell` against the light, and truncating `f_shell` to `b` bands only
+/// loses the part of that integral where both the kernel and the light lie
+/// above band `b`. Measured on the jade fixture (uncompressed in its light
+/// dependence: k = all terms, f32) against the integral of the local
+/// interpolant by a fine midpoint rule, for a smooth sky and for a sky with
+/// a sun-like lobe (about 20 degrees wide) at 40 degrees from the zenith,
+/// relative RMS over every 8th texel and every view sample. Measured: the
+/// smooth sky sits at the midpoint rule's own floor (1.4e-3) from 2 bands
+/// on; the sun lobe gives 3.1 / 0.62 / 1.0 / 0.67 % at 2 / 3 / 4 / 6 bands
+/// (not monotone: the lost part is the product of two truncation
+/// residuals, which oscillates in sign), against 33 / 24 / 17 / 12 % for
+/// the function. The assertion: from 3 bands on the frame error is below a
+/// tenth of the function's.
+#[test]
+fn environment_frames_see_less_error_than_the_function_measure() {
+    let t = jade();
+    let n_l = t.settings.light_n * t.settings.light_n;
+    let sun = DVec3::new(0.64, 0.0, 0.77).normalize();
+    let skies: [(&str, Box<dyn Fn(DVec3, usize) -> f64>); 2] = [
+        ("smooth sky", Box::new(|d: DVec3, ch: usize| 0.4 + 0.3 * d.z + 0.1 * ch as f64 * d.x)),
+        (
+            "sky and sun lobe",
+            Box::new(move |d: DVec3, ch: usize| {
+                0.3 + 0.2 * d.z + (4.0 - 0.5 * ch as f64) * (-(1.0 - d.dot(sun)) / 0.03).exp()
+            }),
+        ),
+    ];
+    let (nth, nph) = (45, 90);
+    // Every 8th texel, every view sample: 512 integrals per sky.
+    let texels: Vec<usize> = (0..t.settings.texels[0] * t.settings.texels[1]).step_by(8).collect();
+    let full = compress(t, None, &exact(n_l, Channels::Stacked, 1)).unwrap();
+    let n_v = full.views().directions().len();
+    let mut rows = Vec::new();
+    for (name, sky) in &skies {
+        // The integral of the local interpolant against the sky (it does not depend on the bands).
+        let mut exact_int = vec![[0.0f64; 3]; n_v * texels.len()];
+        for v in 0..n_v {
+            let wv = full.views().direction(v);
+            for (ti, &tex) in texels.iter().enumerate() {
+                let acc = &mut exact_int[v * texels.len() + ti];
+                for i in 0..nth {
+                    let th = (i as f64 + 0.5) / nth as f64 * std::f64::consts::FRAC_PI_2;
+                    let dw =
+                        th.sin() * (std::f64::consts::FRAC_PI_2 / nth as f64) * (std::f64::consts::TAU / nph as f64);
+                    for j in 0..nph {
+                        let ph = (j as f64 + 0.5) / nph as f64 * std::f64::consts::TAU;
+                        let d = DVec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos());
+                        let f = full.eval_local(tex, wv, d);
+                        for ch in 0..3 {
+                            acc[ch] += f[ch] * sky(d, ch) * dw;
+                        }
+                    }
+                }
+            }
+        }
+        for bands in [2usize, 3, 4, 6] {
+            let opts = Options { bands, ..exact(n_l, Channels::Stacked, 1) };
+            let c = compress(t, None, &opts).unwrap();
+            let q = sh::sphere_quadrature(96);
+            let light_sh: [Vec<f64>; 3] =
+                std::array::from_fn(|ch| sh::project(bands, q.iter().copied(), |d| sky(d, ch)).unwrap());
+            let (mut num, mut den) = (0.0f64, 0.0f64);
+            for v in 0..n_v {
+                for (ti, &tex) in texels.iter().enumerate() {
+                    let want = exact_int[v * texels.len() + ti];
+                    let e = c.eval_env_sample(tex, v, &light_sh);
+                    for ch in 0..3 {
+                        num += (e[ch] - want[ch]).powi(2);
+                        den += want[ch].powi(2);
+                    }
+                }
+            }
+            let frame = (num / den).sqrt();
+            let sphere = c.report.env.rel_rms;
+            eprintln!("{name}, {bands} bands: frame rel RMS {frame:.4}, function (sphere measure) {sphere:.4}");
+            rows.push((name.to_string(), bands, frame, sphere));
+            if bands >= 3 {
+                assert!(frame < 0.1 * sphere, "{name}, {bands} bands: frame {frame} vs function {sphere}");
+            }
+        }
+    }
+    assert_eq!(rows.len(), 8);
+}
