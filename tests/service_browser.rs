@@ -2,7 +2,9 @@
 //! driven over the Chrome DevTools Protocol by the small client below: the
 //! page loads, frames arrive over the WebSocket stream (counted by the
 //! page's `window.srtfClient`), a synthetic mouse drag orbits the camera
-//! and changes the frame, and a screenshot is saved to
+//! and changes the frame, a shift-drag moves the light, environment mode
+//! with a stored environment, a mesh uploaded through the page's file input
+//! becomes an object, and a screenshot is saved to
 //! `target/ci-artifacts/client.png`.
 //!
 //! Without chromium the test fails under `CI=true` and elsewhere prints a
@@ -194,6 +196,67 @@ async fn the_client_streams_frames_and_a_drag_orbits() {
     let sent = cdp.eval("srtfClient.sentSeq").await.as_u64().unwrap();
     let got = cdp.eval("srtfClient.frames").await.as_u64().unwrap();
     eprintln!("{sent} view requests sent, {got} frames shown");
+
+    // Shift-drag moves the light (local mode): the light direction in the request changes.
+    let light = cdp.eval("JSON.stringify(srtfClient.lastView.light)").await;
+    let frames = cdp.eval("srtfClient.frames").await.as_u64().unwrap();
+    let shift = |kind: &str, x: f64, buttons: u32| json!({"type": kind, "x": x, "y": y, "button": "left", "buttons": buttons, "clickCount": 1, "modifiers": 8});
+    cdp.call("Input.dispatchMouseEvent", shift("mousePressed", x, 1)).await;
+    for step in 1..=4 {
+        cdp.call("Input.dispatchMouseEvent", shift("mouseMoved", x - 10.0 * step as f64, 1)).await;
+        tokio::time::sleep(Duration::from_millis(15)).await;
+    }
+    cdp.call("Input.dispatchMouseEvent", shift("mouseReleased", x - 40.0, 0)).await;
+    cdp.wait_for(
+        &format!("srtfClient.frames > {frames} && srtfClient.lastSeq === srtfClient.sentSeq && JSON.stringify(srtfClient.lastView.light) !== {light}"),
+        Duration::from_secs(30),
+    )
+    .await;
+    assert_eq!(cdp.eval("srtfClient.lastView.azimuth").await.as_f64().unwrap(), az2, "a shift-drag does not orbit");
+
+    // Environment mode: an environment the service holds, picked in the page.
+    let sky = srtf::envmap::synthetic_sky(
+        32,
+        16,
+        srtf::envmap::SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.3, half_phi: 0.4, radiance: 6.0 },
+    );
+    let r = srv
+        .http
+        .post(srv.url("/v1/environments?name=sky"))
+        .header("content-type", "image/x-exr")
+        .body(srtf::image_io::encode_exr(&sky, 0.0).unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let env: Value = r.json().await.unwrap();
+    cdp.eval("loadObjects().then(() => 0)").await;
+    cdp.wait_for("document.getElementById('env').options.length === 1", Duration::from_secs(10)).await;
+    let sum = cdp.eval("srtfClient.lastFrameSum").await;
+    cdp.eval("document.querySelector('input[name=mode][value=environment]').click()").await;
+    cdp.wait_for(
+        "srtfClient.lastSeq === srtfClient.sentSeq && srtfClient.lastView.mode === 'environment'",
+        Duration::from_secs(30),
+    )
+    .await;
+    assert_eq!(cdp.eval("srtfClient.lastView.environment").await, env["id"]);
+    assert_ne!(cdp.eval("srtfClient.lastFrameSum").await, sum, "the environment-lit frame differs");
+    assert_eq!(cdp.eval("srtfClient.errors.length").await, 0, "{}", cdp.eval("srtfClient.errors.join('; ')").await);
+
+    // Upload a mesh through the page's file input: its object job runs over
+    // the selected material and the new object appears in the list.
+    let mesh_file = dir.path().join("ball.obj");
+    std::fs::write(&mesh_file, icosphere_obj(3.0, 1)).unwrap();
+    let doc = cdp.call("DOM.getDocument", json!({})).await;
+    let input = cdp.call("DOM.querySelector", json!({"nodeId": doc["root"]["nodeId"], "selector": "#meshfile"})).await;
+    cdp.call("DOM.setFileInputFiles", json!({"nodeId": input["nodeId"], "files": [mesh_file.display().to_string()]}))
+        .await;
+    cdp.eval("document.getElementById('upload').click()").await;
+    cdp.wait_for("document.querySelectorAll('#jobs li').length >= 1", Duration::from_secs(20)).await;
+    cdp.wait_for("document.querySelectorAll('#objects li').length === 2", Duration::from_secs(60)).await;
+    let (_, objects) = get_json(&srv.http, &srv.url("/v1/objects")).await;
+    assert_eq!(objects["items"].as_array().unwrap().len(), 2, "{objects}");
+    assert_eq!(cdp.eval("srtfClient.errors.length").await, 0, "{}", cdp.eval("srtfClient.errors.join('; ')").await);
 
     // The screenshot, as a CI artifact.
     let shot = cdp.call("Page.captureScreenshot", json!({"format": "png"})).await;
