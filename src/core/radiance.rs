@@ -476,6 +476,10 @@ const LEAF: usize = 4;
 /// The near field reaches this many sample spacings from the query point.
 pub const NEAR_SPACINGS: f64 = 2.5;
 
+/// The spacing is at most the square root of the surface area over this:
+/// on a sphere the near-field disc then spans under a sixth of the radius.
+pub const MAX_SPACING_FRACTION: f64 = 40.0;
+
 /// The near field of a query point: samples within `radius` of it.
 ///
 /// Point samples of a kernel as peaked as `R_d` (width `z_r`) at a spacing
@@ -706,10 +710,10 @@ pub struct CoreRadiance {
 }
 
 /// The spacing a computation uses: the setting, or the core's smallest
-/// `z_r`, raised until the sample count fits `max_samples`.
+/// `z_r` capped at `sqrt(area) / MAX_SPACING_FRACTION`; then raised until
+/// the sample count fits `max_samples`.
 pub fn spacing(mesh: &Mesh, dipoles: &[Dipole; 3], settings: &CoreSettings) -> f64 {
     let zr = dipoles.iter().filter(|d| d.active()).map(|d| d.z_r).fold(f64::INFINITY, f64::min);
-    let mut s = settings.spacing_mm.unwrap_or(if zr.is_finite() { zr } else { 1.0 });
     let area: f64 = mesh
         .triangles
         .iter()
@@ -718,6 +722,15 @@ pub fn spacing(mesh: &Mesh, dipoles: &[Dipole; 3], settings: &CoreSettings) -> f
             0.5 * (b - a).cross(c - a).length()
         })
         .sum();
+    // The near field takes the plane's integral of R_d over a disc of
+    // NEAR_SPACINGS spacings around each vertex; the disc must be small
+    // beside the object, or a core whose z_r is comparable with the object
+    // (or far larger: a nearly transparent core) is credited with light
+    // from surface that is not there. So the default spacing is capped by
+    // the object's size; a spacing set explicitly is taken as it is, and a
+    // sample count limit still wins.
+    let cap = area.sqrt() / MAX_SPACING_FRACTION;
+    let mut s = settings.spacing_mm.unwrap_or(if zr.is_finite() { zr.min(cap) } else { cap });
     let min = (area / settings.max_samples as f64).sqrt();
     if s < min {
         s = min;
