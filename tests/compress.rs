@@ -80,6 +80,7 @@ fn synthetic(texels: usize, n: usize, rank: usize) -> Tables {
         f_irra_se: vec![0.0; nl * nt * 3],
         f_back_se: vec![0.0; f_back.len()],
         f_back,
+        f_irra_direct: None,
         events: 0,
     }
 }

@@ -6,11 +6,11 @@ use std::f64::consts::PI;
 use std::sync::atomic::AtomicBool;
 
 use glam::DVec3;
-use srtf::core::dipole::Dipole;
+use srtf::core::dipole::{DiffuseDipole, Dipole};
 use srtf::core::radiance::{
     self, CoreSettings, NearField, ProjectionDirections, brute_force, direct, eval_rgb, place_samples, vertex_point,
 };
-use srtf::core::slab::Series;
+use srtf::core::slab::{CoreKernel, Series};
 use srtf::core::transfer::{self, TransferSettings, irradiance};
 use srtf::geom::bvh::Bvh;
 use srtf::hemisphere::Hemisphere;
@@ -55,6 +55,8 @@ fn tables(texels: usize, vary: bool, back: f32) -> Tables {
         f_core: vec![0.0; nv * nt * 3],
         f_core_se: vec![0.0; nv * nt * 3],
         f_irra_se: vec![0.0; f_irra.len()],
+        // A clear shell: all of f_irra is unscattered.
+        f_irra_direct: Some(f_irra.clone()),
         f_irra,
         f_back: vec![back; nt * 3],
         f_back_se: vec![0.0; nt * 3],
@@ -113,7 +115,13 @@ fn hierarchical_matches_brute_force() {
     let (mesh, _) = uv_sphere(15.0, 32, 64).unwrap();
     let t = tables(8, true, 0.0);
     let c = core("marble");
-    let base = CoreSettings { series: Series::None, spacing_mm: Some(0.5), ..CoreSettings::default() };
+    // The classical kernel: one coefficient set, which `brute_force` sums with the dipole.
+    let base = CoreSettings {
+        series: Series::None,
+        spacing_mm: Some(0.5),
+        kernel: CoreKernel::Classical,
+        ..CoreSettings::default()
+    };
     let exact = run(&mesh, &t, &c, &CoreSettings { error: 0.0, ..base.clone() });
     // error = 0 opens every node: the tree sum equals the plain sum.
     {
@@ -286,7 +294,10 @@ fn object_asset_round_trip_and_corruption() {
     )
     .unwrap();
     let ratio = obj.core_radiance[0] / plain.core_radiance[0];
-    let want = 1.0 / (1.0 - Dipole::for_core(&core("marble")).unwrap()[0].total() * 0.2);
+    // Bounced light arrives diffuse: under the default (split) kernel the series
+    // uses the diffuse-incidence dipole's total.
+    assert_eq!(settings.core.kernel, CoreKernel::Split);
+    let want = 1.0 / (1.0 - DiffuseDipole::for_core(&core("marble")).unwrap()[0].total() * 0.2);
     assert!((ratio as f64 - want).abs() < 1e-3 * want, "series factor {ratio} vs {want}");
 }
 

@@ -4,11 +4,14 @@
 //!
 //! Prediction per texel: `f_shell + f_core U / pi` with `U` the core's upward
 //! flux ([`srtf::core::slab`]), for the paper's model (light leaves the core
-//! once), the footprint series a mesh uses, and the exact operator series.
-//! The remaining difference is the dipole's own error plus Monte Carlo noise.
+//! once), the footprint series a mesh uses, and the exact operator series,
+//! each with the paper's classical dipole for all light reaching the core and
+//! with the split kernel (the dipole for the unscattered part of `f_irra`, the
+//! diffuse-incidence dipole for the scattered part and the bounces).
+//! The remaining difference is the model's own error plus Monte Carlo noise.
 
 use glam::DVec3;
-use srtf::core::slab::{Series, SlabCore, predict};
+use srtf::core::slab::{CoreKernel, Series, SlabCore, predict};
 use srtf::hemisphere::Hemisphere;
 use srtf::reference::{Below, DirectionalLight, render_slab};
 use srtf::scene::{HomogeneousCore, RenderSpec};
@@ -59,9 +62,14 @@ fn tile_mean(v: &[[f64; 3]]) -> [f64; 3] {
 struct Comparison {
     reference: [f64; 3],
     reference_se: [f64; 3],
+    /// Classical kernel: the paper, the footprint series, the exact series.
     paper: [f64; 3],
     footprint: [f64; 3],
     exact: [f64; 3],
+    /// Split kernel: no series, the footprint series, the exact series.
+    split_none: [f64; 3],
+    split_footprint: [f64; 3],
+    split_exact: [f64; 3],
 }
 
 fn compare(name: &str, vol: &BaseVolume, texels: usize, photons: u64, spp: u32) -> Comparison {
@@ -71,28 +79,50 @@ fn compare(name: &str, vol: &BaseVolume, texels: usize, photons: u64, spp: u32) 
     let tile = [vol.dims[0] as f64 * vol.voxel_size, vol.dims[1] as f64 * vol.voxel_size];
     let core = SlabCore::new(&skin1(), [texels, texels], tile, 1e-5, 1e4).unwrap();
     let (reference, reference_se) = reference(vol, skin1(), dir, texels, spp);
+    let m = |series, kernel| tile_mean(&predict(&t, &core, 0, 0, series, kernel).unwrap());
     let c = Comparison {
         reference,
         reference_se,
-        paper: tile_mean(&predict(&t, &core, 0, 0, Series::None)),
-        footprint: tile_mean(&predict(&t, &core, 0, 0, Series::Footprint)),
-        exact: tile_mean(&predict(&t, &core, 0, 0, Series::Exact)),
+        paper: m(Series::None, CoreKernel::Classical),
+        footprint: m(Series::Footprint, CoreKernel::Classical),
+        exact: m(Series::Exact, CoreKernel::Classical),
+        split_none: m(Series::None, CoreKernel::Split),
+        split_footprint: m(Series::Footprint, CoreKernel::Split),
+        split_exact: m(Series::Exact, CoreKernel::Split),
     };
+    let mean = |a: &[f32]| -> [f64; 3] {
+        let n = (a.len() / 3) as f64;
+        std::array::from_fn(|c| a.iter().skip(c).step_by(3).map(|&x| x as f64).sum::<f64>() / n)
+    };
+    let (irra, direct) = (mean(&t.f_irra), mean(t.f_irra_direct.as_ref().unwrap()));
     let back =
         tile_mean(&(0..t.texels()).map(|i| std::array::from_fn(|c| t.f_back[i * 3 + c] as f64)).collect::<Vec<_>>());
-    eprintln!("{name}: f_back tile mean {back:.4?}, R_d,tot {:.4?}", core.total());
+    eprintln!(
+        "{name}: f_irra {irra:.4?}, unscattered {direct:.4?} (scattered fraction {:.3?}); f_back tile mean {back:.4?}; \
+         R_d,tot {:.4?}, diffuse-incidence total {:.4?}",
+        std::array::from_fn::<f64, 3, _>(|c| 1.0 - direct[c] / irra[c]),
+        core.total(),
+        core.total_diffuse()
+    );
     for ch in 0..3 {
         let r = c.reference[ch];
         let e = |x: f64| 100.0 * (x / r - 1.0);
         eprintln!(
-            "{name} c{ch}: reference {r:.5} +- {:.5}; paper {:.5} ({:+.1} %), footprint {:.5} ({:+.1} %), exact series {:.5} ({:+.1} %)",
+            "{name} c{ch}: reference {r:.5} +- {:.5}; classical: paper {:.5} ({:+.1} %), footprint {:.5} ({:+.1} %), \
+             exact series {:.5} ({:+.1} %); split: none {:.5} ({:+.1} %), footprint {:.5} ({:+.1} %), exact {:.5} ({:+.1} %)",
             c.reference_se[ch],
             c.paper[ch],
             e(c.paper[ch]),
             c.footprint[ch],
             e(c.footprint[ch]),
             c.exact[ch],
-            e(c.exact[ch])
+            e(c.exact[ch]),
+            c.split_none[ch],
+            e(c.split_none[ch]),
+            c.split_footprint[ch],
+            e(c.split_footprint[ch]),
+            c.split_exact[ch],
+            e(c.split_exact[ch])
         );
     }
     c
@@ -122,6 +152,14 @@ fn homogeneous_shell_over_the_same_core() {
         // The footprint series a mesh uses equals the operator series when the
         // tile is small against the diffusion footprint.
         assert!((c.footprint[ch] - c.exact[ch]).abs() < 1e-3 * c.exact[ch]);
+        assert!((c.split_footprint[ch] - c.split_exact[ch]).abs() < 1e-3 * c.split_exact[ch]);
+        // The split kernel (diffuse-incidence dipole for the 27-30 % of f_irra
+        // that scattered in the shell, and for the bounces). Measured +0.9 /
+        // +0.8 / +0.5 % (reference SE 0.29 / 0.26 / 0.26 %); the bound is 2 %,
+        // about 7 reference SE, and it must beat the classical kernel.
+        let split = c.split_exact[ch];
+        assert!(err(split) < 0.02 * c.reference[ch], "c{ch}: split kernel off by more than 2 %");
+        assert!(err(split) < err(c.exact[ch]), "c{ch}: the split kernel does not help");
     }
     assert!(c.reference[0] - c.paper[0] > 0.12 * c.reference[0], "red: the paper's model loses about 15 %");
 }
@@ -162,5 +200,12 @@ fn heterogeneous_skin_over_its_core() {
         assert!(err(c.exact[ch]) < err(c.paper[ch]), "c{ch}: series does not help");
         // Measured: paper -20.2 / -12.8 / -6.5 %, series -8.1 / -9.2 / -5.8 % (SE 0.6 %).
         assert!(err(c.exact[ch]) < 0.11 * c.reference[ch], "c{ch}: series model off by more than 11 %");
+        // The split kernel overshoots here: 95-98 % of f_irra has scattered in
+        // the dense epidermis, and the diffuse-incidence dipole returns 1 / 5 /
+        // 10 % more than the exact half-space does for diffuse light
+        // (tests/core_diffuse_kernel.rs). Measured +4.8 / +8.8 / +6.7 % (SE 0.6 /
+        // 0.7 / 0.85 %); the bound is the classical kernel's, 11 %.
+        assert!(c.split_exact[ch] > c.reference[ch], "c{ch}: the split kernel should overshoot here");
+        assert!(err(c.split_exact[ch]) < 0.11 * c.reference[ch], "c{ch}: split kernel off by more than 11 %");
     }
 }

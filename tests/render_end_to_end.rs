@@ -22,7 +22,7 @@ use std::sync::atomic::AtomicBool;
 
 use glam::DVec3;
 use srtf::compress::{Options, compress};
-use srtf::core::slab::{Series, SlabCore, predict};
+use srtf::core::slab::{CoreKernel, Series, SlabCore, predict};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::hemisphere::Hemisphere;
 use srtf::mesh::builtin::slab;
@@ -126,7 +126,12 @@ fn skin_slab_over_a_core_against_the_reference() {
     // infinite plane: what the mesh pipeline approximates.
     let tile_mm = [0.8, 0.8];
     let slab_core = SlabCore::new(&core, [16, 16], tile_mm, 1e-5, 1e4).unwrap();
-    let model = predict(&tables, &slab_core, 13, 12, Series::Footprint);
+    let model = predict(&tables, &slab_core, 13, 12, Series::Footprint, CoreKernel::default()).unwrap();
+    let classical = predict(&tables, &slab_core, 13, 12, Series::Footprint, CoreKernel::Classical).unwrap();
+    for c in 0..3 {
+        let (m, k) = (classical.iter().map(|p| p[c]).sum::<f64>(), model.iter().map(|p| p[c]).sum::<f64>());
+        eprintln!("c{c}: slab model, default kernel / classical kernel = {:.4}", k / m);
+    }
     let model_tile = |c: usize| model.iter().map(|p| p[c]).sum::<f64>() / model.len() as f64;
     let tile = |img: &srtf::image_io::Image, c: usize| img.data.iter().map(|p| p[c] as f64).sum::<f64>() / 256.0;
     let (gpu_rms, gpu_bias, ref_noise) = stats(&frame.image);
@@ -145,13 +150,17 @@ fn skin_slab_over_a_core_against_the_reference() {
             ref_noise[c]
         );
         // The tile mean against the reference: the slab model's own error
-        // (measured -9.8 / -9.1 / -6.2 % here; -8.1 / -9.2 / -5.8 % at normal
+        // (measured +1.7 / +5.0 / +2.1 % here with the split core kernel, -9.8 /
+        // -9.1 / -6.2 % with the classical one; +4.8 / +8.8 / +6.7 % at normal
         // incidence in `core_slab_vs_reference`) plus the mesh pipeline's
         // (below) and the reference's noise on the tile mean (~0.5 %).
-        assert!((g / r - 1.0).abs() < 0.16, "c{c}: tile mean off by {:.1} % from the reference", 100.0 * (g / r - 1.0));
+        // Measured GPU vs reference -2.5 / +2.9 / +1.7 % (classical: -13.1 /
+        // -10.5 / -6.3 %).
+        assert!((g / r - 1.0).abs() < 0.08, "c{c}: tile mean off by {:.1} % from the reference", 100.0 * (g / r - 1.0));
         // Against the slab model of the same tables: what the mesh pipeline
         // (core radiance sampled on the mesh, compression at k = 8, the
-        // finite plate) adds. Measured -3.7 / -1.4 / -0.1 %.
+        // finite plate) adds. Measured -4.1 / -2.0 / -0.4 % (classical kernel:
+        // -3.7 / -1.4 / -0.1 %).
         assert!((g / m - 1.0).abs() < 0.06, "c{c}: GPU off by {:.1} % from the slab model", 100.0 * (g / m - 1.0));
         // Per pixel the comparison is noise-bound: the reference's own noise
         // is 10-11 % per pixel at 600 spp and the material's (3000 photons per

@@ -225,6 +225,28 @@ fn material_file_round_trips_and_refuses_corruption() {
     bytes[n - 100] ^= 0x40;
     assert!(Tables::decode(&bytes).unwrap_err().to_string().contains("checksum"));
     assert!(Tables::decode(&bytes[..n / 2]).unwrap_err().to_string().contains("truncated"));
+    // Version 2 carries the unscattered part of f_irra (a clear 0.3 mm slab
+    // of sigma_t 2 at the pole: Beer-Lambert), version 1 does not: it still
+    // loads, and the split core kernel refuses it by name.
+    let direct = t.f_irra_direct.as_ref().expect("a precompute records the unscattered part");
+    assert!(direct.iter().zip(&t.f_irra).all(|(d, e)| *d >= 0.0 && d <= e));
+    let old = Tables { f_irra_direct: None, ..t.clone() };
+    let bytes = old.encode(None);
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 1, "written as version 1");
+    let (back, _, _) = Tables::decode(&bytes).unwrap();
+    assert_eq!(back, old);
+    let core = srtf::core::slab::SlabCore::new(
+        &srtf::scene::HomogeneousCore::measured("skin1", 0.0).unwrap(),
+        [2, 2],
+        back.tile_mm,
+        1e-3,
+        1e3,
+    )
+    .unwrap();
+    use srtf::core::slab::{CoreKernel, Series, predict};
+    let err = predict(&back, &core, 0, 0, Series::None, CoreKernel::Split).unwrap_err();
+    assert!(err.to_string().contains("version-1"), "{err}");
+    assert!(predict(&back, &core, 0, 0, Series::None, CoreKernel::Classical).is_ok());
 }
 
 #[test]

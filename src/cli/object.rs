@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use srtf::core::radiance::CoreSettings;
-use srtf::core::slab::Series;
+use srtf::core::slab::{CoreKernel, Series};
 use srtf::core::transfer::TransferSettings;
 use srtf::mesh::{Builtin, ImportOptions, Mesh};
 use srtf::object::{ObjectAsset, ObjectSettings};
@@ -50,6 +50,11 @@ pub struct Args {
     /// Shell-core interreflection: footprint (default) or none (the paper's model).
     #[arg(long, default_value = "footprint")]
     pub series: String,
+    /// Core kernel: split (the dipole for the unscattered part of f_irra, the
+    /// diffuse-incidence dipole for the scattered part and the bounces) or
+    /// classical (the paper: the dipole for all of it).
+    #[arg(long, default_value = "split")]
+    pub kernel: String,
     /// Transfer quadrature order (order x 2 order directions per vertex).
     #[arg(long, default_value_t = TransferSettings::default().order)]
     pub transfer_order: usize,
@@ -100,6 +105,11 @@ pub fn run(a: Args) -> Result<()> {
         "none" => Series::None,
         other => bail!("--series {other:?}: footprint or none"),
     };
+    let kernel = match a.kernel.as_str() {
+        "split" => CoreKernel::Split,
+        "classical" => CoreKernel::Classical,
+        other => bail!("--kernel {other:?}: split or classical"),
+    };
     let settings = ObjectSettings {
         core: CoreSettings {
             bands: a.bands,
@@ -107,6 +117,7 @@ pub fn run(a: Args) -> Result<()> {
             sub_directions: a.sub_directions,
             error: a.error,
             series,
+            kernel,
             ..Default::default()
         },
         transfer: TransferSettings { bands: a.bands, order: a.transfer_order },

@@ -200,6 +200,269 @@ impl Dipole {
     }
 }
 
+/// The exponential integral `E_1(x)` for `x > 0` (series below 1, Lentz's
+/// continued fraction above; relative error about 1e-15).
+pub fn expint_e1(x: f64) -> f64 {
+    const EULER: f64 = 0.577_215_664_901_532_9;
+    if x <= 0.0 {
+        return f64::INFINITY;
+    }
+    if x <= 1.0 {
+        // E_1(x) = -gamma - ln x - sum_{k>=1} (-x)^k / (k k!)
+        let (mut sum, mut term) = (0.0, 1.0);
+        for k in 1..60 {
+            term *= -x / k as f64;
+            let add = term / k as f64;
+            sum += add;
+            if add.abs() < 1e-17 * sum.abs() {
+                break;
+            }
+        }
+        return -EULER - x.ln() - sum;
+    }
+    // e^(-x) / (x + 1 - 1 / (x + 3 - 4 / (x + 5 - ...))), modified Lentz.
+    let tiny = 1e-300;
+    let mut b = x + 1.0;
+    let mut c = 1.0 / tiny;
+    let mut d = 1.0 / b;
+    let mut h = d;
+    for i in 1..200 {
+        let a = -((i * i) as f64);
+        b += 2.0;
+        d = 1.0 / (a * d + b);
+        c = b + a / c;
+        let del = c * d;
+        h *= del;
+        if (del - 1.0).abs() < 1e-16 {
+            break;
+        }
+    }
+    h * (-x).exp()
+}
+
+/// `E_2(x) = e^(-x) - x E_1(x)` for `x >= 0` (`E_2(0) = 1`).
+pub fn expint_e2(x: f64) -> f64 {
+    if x <= 0.0 {
+        return 1.0;
+    }
+    (-x).exp() - x * expint_e1(x)
+}
+
+/// `2 (1/p - ln(1 + p)/p^2) = integral_0^inf 2 E_2(x) e^(-p x) dx`, the
+/// Laplace transform of the diffuse first-collision depth density.
+fn diffuse_depth_transform(p: f64) -> f64 {
+    if p < 0.1 {
+        // 2 sum_n (-p)^n / (n + 2)
+        let (mut sum, mut pw) = (0.0, 1.0);
+        for n in 0..24 {
+            sum += pw / (n + 2) as f64;
+            pw *= -p;
+        }
+        2.0 * sum
+    } else {
+        2.0 * (1.0 / p - p.ln_1p() / (p * p))
+    }
+}
+
+/// The dipole for diffuse (cosine-distributed) incidence: Jensen's dipole
+/// pair with its real source at depth `z` (and the virtual source mirrored
+/// about the same extrapolated boundary, at height `z + 4AD`), averaged over
+/// the depth density of the first collision of diffuse light,
+/// `p(z) = 2 sigma_t' E_2(sigma_t' z)` (mean `2/(3 sigma_t')`, against
+/// `1/sigma_t'` = `z_r` for normal incidence), in the spirit of photon beam
+/// diffusion (Habel et al. 2013):
+/// `R_x(r) = integral_0^inf p(z) R(r; z) dz`.
+///
+/// Its total has a closed form, `(alpha'/2) F(p) (1 + e^(-(4A/3) p))` with
+/// `p = sigma_tr z_r` and `F(p) = 2 (1/p - ln(1 + p)/p^2)` (the classical
+/// dipole has `e^(-p)` in place of `F(p)`). `R_x(r)` diverges like
+/// `alpha' sigma_t' / (2 pi r)` at `r -> 0` (sources arbitrarily close to the
+/// surface), integrably; `r R_x(r)` is tabulated on a geometric grid in `r`,
+/// and `within`/`tail` are the per-depth closed forms integrated over `p(z)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DiffuseDipole {
+    /// The classical dipole of the same medium (`z_r`, `z_v`, `sigma_tr`, `alpha'`).
+    pub dipole: Dipole,
+    /// Depth quadrature `(z, weight)` of `p(z) dz`.
+    depths: Vec<(f64, f64)>,
+    /// Grid: `r_k = r0 q^k`, `k < g.len()`.
+    r0: f64,
+    ln_q: f64,
+    /// `ln(r_k R_x(r_k))`, interpolated linearly in `ln r`.
+    g: Vec<f64>,
+}
+
+/// Gauss-Legendre nodes and weights on [-1, 1], 5 points.
+const GL5: [(f64, f64); 5] = [
+    (-0.906_179_845_938_664, 0.236_926_885_056_189_1),
+    (-0.538_469_310_105_683, 0.478_628_670_499_366_5),
+    (0.0, 0.568_888_888_888_888_9),
+    (0.538_469_310_105_683, 0.478_628_670_499_366_5),
+    (0.906_179_845_938_664, 0.236_926_885_056_189_1),
+];
+
+impl DiffuseDipole {
+    /// Grid step of the radial table (1 %).
+    const Q: f64 = 1.01;
+
+    /// The diffuse-incidence kernel of a classical dipole's medium.
+    pub fn new(dipole: Dipole) -> DiffuseDipole {
+        let mut out = DiffuseDipole { dipole, depths: vec![], r0: 1.0, ln_q: Self::Q.ln(), g: vec![] };
+        if !dipole.active() {
+            return out;
+        }
+        let sigma = 1.0 / dipole.z_r;
+        // In x = sigma z: [0, 1e-7], then geometric (ratio 1.25) to 45, where
+        // 2 E_2(x) < 1e-20; 5-point Gauss-Legendre per interval.
+        let mut edges: Vec<f64> = vec![0.0, 1e-7];
+        while *edges.last().unwrap() < 45.0 {
+            let e = edges.last().unwrap() * 1.25;
+            edges.push(e.min(45.0));
+        }
+        for w in edges.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            for (x, wt) in GL5 {
+                let xm = 0.5 * (a + b) + 0.5 * (b - a) * x;
+                out.depths.push((xm / sigma, 0.5 * (b - a) * wt * 2.0 * expint_e2(xm)));
+            }
+        }
+        out.r0 = 1e-4 * dipole.z_r;
+        // Up to where the profile is e^(-40) of its start (or 100 z_v when
+        // sigma_tr is small); beyond, the depth sum is evaluated directly.
+        let r_max = (1e4 * dipole.z_v).min((40.0 / dipole.sigma_tr).max(100.0 * dipole.z_v));
+        let n = ((r_max / out.r0).ln() / out.ln_q).ceil() as usize + 1;
+        out.g = (0..n)
+            .map(|k| {
+                let r = out.r0 * (out.ln_q * k as f64).exp();
+                (r * out.rd_direct(r)).ln()
+            })
+            .collect();
+        out
+    }
+
+    /// The three channels for a core (see [`Dipole::for_core`]).
+    pub fn for_core(core: &HomogeneousCore) -> Result<[DiffuseDipole; 3], DipoleError> {
+        let d = Dipole::for_core(core)?;
+        Ok(std::array::from_fn(|c| DiffuseDipole::new(d[c])))
+    }
+
+    /// Whether this channel diffuses at all.
+    pub fn active(&self) -> bool {
+        self.dipole.active()
+    }
+
+    /// `4AD`, the distance from a real source to its virtual image's mirror height.
+    fn shift(&self) -> f64 {
+        self.dipole.z_v - self.dipole.z_r
+    }
+
+    /// `R(r; z)`: the dipole pair for a real source at depth `z`.
+    fn point(&self, r: f64, z: f64) -> f64 {
+        let (s, r2) = (self.dipole.sigma_tr, r * r);
+        let term = |z: f64| {
+            let d = (r2 + z * z).sqrt();
+            z * (s * d + 1.0) * (-s * d).exp() / (d * d * d)
+        };
+        self.dipole.alpha_p / (4.0 * PI) * (term(z) + term(z + self.shift()))
+    }
+
+    /// `R_x(r)` by the depth quadrature (no table).
+    pub fn rd_direct(&self, r: f64) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        self.depths.iter().map(|&(z, w)| w * self.point(r, z)).sum()
+    }
+
+    /// `R_x(r)`, 1/mm^2 (infinite at `r = 0`).
+    pub fn rd(&self, r: f64) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        if r <= 0.0 {
+            return f64::INFINITY;
+        }
+        let t = (r / self.r0).ln() / self.ln_q;
+        if t <= 0.0 {
+            // r R_x(r) is nearly constant below the grid: alpha' sigma_t' / (2 pi) at 0.
+            let g0 = self.dipole.alpha_p / (2.0 * PI * self.dipole.z_r);
+            let f = r / self.r0;
+            return (g0 * (1.0 - f) + self.g[0].exp() * f) / r;
+        }
+        let k = t.floor() as usize;
+        if k + 1 >= self.g.len() {
+            return self.rd_direct(r);
+        }
+        let f = t - k as f64;
+        (self.g[k] * (1.0 - f) + self.g[k + 1] * f).exp() / r
+    }
+
+    /// Closed-form total `integral R_x 2 pi r dr`.
+    pub fn total(&self) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        let p = self.dipole.sigma_tr * self.dipole.z_r;
+        0.5 * self.dipole.alpha_p * diffuse_depth_transform(p) * (1.0 + (-self.dipole.sigma_tr * self.shift()).exp())
+    }
+
+    /// The ratio of this total to the classical dipole's (diffuse over collimated).
+    pub fn total_ratio(&self) -> f64 {
+        if !self.active() { 1.0 } else { self.total() / self.dipole.total() }
+    }
+
+    /// `integral_R^inf R_x 2 pi r dr` (the per-depth closed form over `p(z)`).
+    pub fn tail(&self, radius: f64) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        let (s, r2) = (self.dipole.sigma_tr, radius * radius);
+        let term = |z: f64| {
+            let d = (r2 + z * z).sqrt();
+            z * (-s * d).exp() / d
+        };
+        let sum: f64 = self.depths.iter().map(|&(z, w)| w * (term(z) + term(z + self.shift()))).sum();
+        0.5 * self.dipole.alpha_p * sum
+    }
+
+    /// `integral_0^R R_x 2 pi r dr`, cancellation-free at small `R`.
+    pub fn within(&self, radius: f64) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        let (s, r2) = (self.dipole.sigma_tr, radius * radius);
+        let term = |z: f64| {
+            let d = (r2 + z * z).sqrt();
+            let dz = r2 / (d + z);
+            (-s * z).exp() * (dz / d - (z / d) * (-s * dz).exp_m1())
+        };
+        let sum: f64 = self.depths.iter().map(|&(z, w)| w * (term(z) + term(z + self.shift()))).sum();
+        0.5 * self.dipole.alpha_p * sum
+    }
+
+    /// A radius beyond which at most `fraction` of the total lies.
+    pub fn radius_for_tail(&self, fraction: f64) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        let target = fraction.clamp(1e-15, 1.0) * self.total();
+        let (mut lo, mut hi) = (0.0, self.dipole.z_v.max(1e-9));
+        while self.tail(hi) > target && hi < 1e12 {
+            lo = hi;
+            hi *= 2.0;
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if self.tail(mid) > target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        hi
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -334,5 +597,92 @@ mod tests {
         assert!(matches!(Dipole::new(1.0, f64::NAN, 1.0), Err(DipoleError::Coefficient { .. })));
         assert!(matches!(Dipole::new(1.0, 0.1, 0.0), Err(DipoleError::Eta(_))));
         assert!(matches!(Dipole::new(1.0, 0.1, 0.2), Err(DipoleError::Boundary(_))));
+    }
+
+    #[test]
+    fn exponential_integrals() {
+        // Abramowitz and Stegun, Table 5.1.
+        for (x, e1) in [(0.5, 0.559_773_594_776_160_8), (1.0, 0.219_383_934_395_520_3), (2.0, 0.048_900_510_708_061_1)]
+        {
+            assert!(close(expint_e1(x), e1, 1e-13), "E_1({x}) = {}", expint_e1(x));
+        }
+        assert!(close(expint_e2(1.0), 0.148_495_506_775_922_0, 1e-13), "{}", expint_e2(1.0));
+        assert_eq!(expint_e2(0.0), 1.0);
+        // The series and the closed form of the depth transform meet at p = 0.1.
+        let (a, b) = (diffuse_depth_transform(0.1 - 1e-15), diffuse_depth_transform(0.1 + 1e-15));
+        assert!((a - b).abs() < 1e-14, "{a} vs {b}");
+        assert!(close(diffuse_depth_transform(0.0), 1.0, 1e-15));
+    }
+
+    #[test]
+    fn diffuse_kernel_integrates_to_its_closed_form() {
+        for name in ["marble", "skin1", "ketchup", "spectralon", "cream"] {
+            for d in table(name, 1.0) {
+                let x = DiffuseDipole::new(d);
+                // The depth rule against the closed form: per-depth totals over p(z).
+                let s = d.sigma_tr;
+                let by_depth: f64 = x
+                    .depths
+                    .iter()
+                    .map(|&(z, w)| w * 0.5 * d.alpha_p * ((-s * z).exp() + (-s * (z + d.z_v - d.z_r)).exp()))
+                    .sum();
+                assert!(close(by_depth, x.total(), 1e-10), "{name}: depth rule {by_depth} vs {}", x.total());
+                // within + tail is the total at every radius (same rule, independent formulas).
+                for r in [1e-6, 1e-3 * d.z_r, d.z_r, 10.0 * d.z_v, 1e3 * d.z_v] {
+                    assert!(close(x.within(r) + x.tail(r), x.total(), 1e-9), "{name}: within + tail at {r}");
+                }
+                // The radial integral of the tabulated profile: 2 pi integral r R_x dr is the
+                // integral of the table's r R_x, linear in ln r on a 1 % grid: 1e-4.
+                let mut edges = vec![0.0];
+                let mut r = 1e-5 * d.z_r;
+                let r_max = 50.0 * d.z_v;
+                while r < r_max {
+                    edges.push(r);
+                    r *= 1.03;
+                }
+                edges.push(r_max);
+                let mut sum = 0.0;
+                for e in edges.windows(2) {
+                    let (a, b) = (e[0], e[1]);
+                    for (t, w) in GL5 {
+                        let rr = 0.5 * (a + b) + 0.5 * (b - a) * t;
+                        sum += 0.5 * (b - a) * w * x.rd(rr) * 2.0 * PI * rr;
+                    }
+                }
+                let integral = sum + x.tail(r_max);
+                assert!(close(integral, x.total(), 1e-4), "{name}: {integral} vs {}", x.total());
+                // The table against the direct depth sum.
+                // ln(r R_x) linear in ln r on a 1 % grid: the error is about
+                // 1.2e-5 (1 + sigma_tr r) relative (the curvature of -sigma_tr r in ln r).
+                for r in [3e-4 * d.z_r, 0.1 * d.z_r, 0.77 * d.z_r, 3.3 * d.z_v, 30.0 * d.z_v, 900.0 * d.z_v] {
+                    let tol = 3e-5 * (1.0 + d.sigma_tr * r);
+                    assert!(close(x.rd(r), x.rd_direct(r), tol), "{name}: rd({r}) {} vs {}", x.rd(r), x.rd_direct(r));
+                }
+                // Shallower sources: more light returns than for normal incidence (equal when sigma_a = 0).
+                assert!(x.total() >= d.total() * (1.0 - 1e-15), "{name}");
+            }
+        }
+        // sigma_a = 0: everything returns, as for the classical dipole.
+        let x = DiffuseDipole::new(Dipole::new(1.0, 0.0, 1.0).unwrap());
+        assert!(close(x.total(), 1.0, 1e-15));
+        // skin1 at eta = 1 (the numbers BENCHMARKS.md quotes): diffuse / collimated totals.
+        let s = table("skin1", 1.0).map(DiffuseDipole::new);
+        for (c, want) in [0.6332, 0.4043, 0.2655].into_iter().enumerate() {
+            assert!((s[c].total() - want).abs() < 5e-5, "skin1 {c}: {}", s[c].total());
+        }
+    }
+
+    #[test]
+    fn diffuse_kernel_limits_are_finite() {
+        for (sp, a) in [(1.0, 0.0), (0.0, 1.0), (1e-12, 1.0), (1.0, 1e-30), (1e6, 1e-6), (1e-6, 1e6)] {
+            let x = DiffuseDipole::new(Dipole::new(sp, a, 1.0).unwrap());
+            for r in [1e-12, 1e-3, 1.0, 1e3, 1e12] {
+                let v = x.rd(r);
+                assert!(v.is_finite() && v >= 0.0, "rd({r}) = {v} for s' = {sp}, a = {a}");
+                assert!(x.tail(r).is_finite() && x.within(r).is_finite());
+            }
+            assert!(x.total().is_finite() && (0.0..=1.0).contains(&x.total()));
+            assert!(x.radius_for_tail(1e-3).is_finite());
+        }
     }
 }

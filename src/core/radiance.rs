@@ -32,6 +32,11 @@
 //!   over the core's diffusion footprint on the tile ([`SlabCore`]),
 //!   read at the vertex's texel. On the slab this equals the exact operator
 //!   series to 1e-3 (tests/core_slab_vs_reference.rs).
+//! - **Kernel** (beyond the paper; [`CoreKernel`]): with the split kernel
+//!   each sample carries two coefficient sets, the unscattered part of
+//!   `f_irra` (convolved with the dipole `R_d`) and the scattered part
+//!   (convolved with the diffuse-incidence dipole), and the series uses the
+//!   diffuse-incidence total and footprint (bounced light arrives diffuse).
 //!
 //! Local frames: normal, MikkTSpace tangent and bitangent interpolated at the
 //! sample and orthonormalised (Gram-Schmidt), the convention of
@@ -44,8 +49,8 @@ use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::dipole::{Dipole, DipoleError};
-use super::slab::{Series, SlabCore};
+use super::dipole::{DiffuseDipole, Dipole, DipoleError};
+use super::slab::{CoreKernel, MissingUnscattered, Series, SlabCore};
 use crate::geom::bvh::Bvh;
 use crate::hemisphere::{Edge, Hemisphere, jacobian, square_to_hemisphere, warp, warp_deriv};
 use crate::mesh::Mesh;
@@ -69,6 +74,10 @@ pub struct CoreSettings {
     pub error: f64,
     /// Shell-core interreflection.
     pub series: Series,
+    /// The kernel that answers the light reaching the core (the paper's:
+    /// `classical`).
+    #[serde(default)]
+    pub kernel: CoreKernel,
     /// Seed of the sample placement.
     pub seed: u64,
 }
@@ -82,6 +91,7 @@ impl Default for CoreSettings {
             sub_directions: 1,
             error: 0.05,
             series: Series::Footprint,
+            kernel: CoreKernel::default(),
             seed: 1,
         }
     }
@@ -99,6 +109,9 @@ pub enum CoreError {
     /// The mesh does not fit the computation.
     #[error("mesh: {0}")]
     Mesh(String),
+    /// The material lacks what the kernel needs.
+    #[error(transparent)]
+    Kernel(#[from] MissingUnscattered),
     /// Cancelled by the caller.
     #[error("cancelled")]
     Cancelled,
@@ -274,8 +287,12 @@ pub struct Samples {
     pub positions: Vec<Vec3>,
     /// Areas, mm^2.
     pub areas: Vec<f32>,
-    /// `coeffs[(sample * bands^2 + k) * 3 + c]`: SH coefficients of
-    /// `f_irra(T(x_i), .) V(x_i, .)` over object-frame light directions.
+    /// Coefficient sets per sample: 1 (all of `f_irra`) or 2 (the split
+    /// kernel: its unscattered part, then its scattered part).
+    pub parts: usize,
+    /// `coeffs[((sample * parts + part) * bands^2 + k) * 3 + c]`: SH
+    /// coefficients of `f_irra(T(x_i), .) V(x_i, .)` (or of its part) over
+    /// object-frame light directions.
     pub coeffs: Vec<f32>,
     /// Shadow rays cast.
     pub rays: u64,
@@ -318,21 +335,26 @@ pub fn place_samples(mesh: &Mesh, spacing: f64, seed: u64) -> Vec<(u32, f32, f32
 /// into per-vertex noise (measured on the jade preset: vertex-to-vertex
 /// changes of -34 % to +49 % between spacings 0.33 and 0.17 mm).
 pub fn filtered_irradiance(tables: &Tables, spacing: f64) -> Vec<f32> {
+    filtered_field(tables, &tables.f_irra, spacing)
+}
+
+/// A `[light][texel][c]` field of `tables` box-filtered as [`filtered_irradiance`].
+pub fn filtered_field(tables: &Tables, field: &[f32], spacing: f64) -> Vec<f32> {
     let [nx, ny] = tables.settings.texels;
     let widths = [
         ((spacing / (tables.tile_mm[0] / nx as f64)).round() as usize).clamp(1, nx),
         ((spacing / (tables.tile_mm[1] / ny as f64)).round() as usize).clamp(1, ny),
     ];
     if widths == [1, 1] {
-        return tables.f_irra.clone();
+        return field.to_vec();
     }
     let nt = nx * ny;
-    let mut out = vec![0f32; tables.f_irra.len()];
+    let mut out = vec![0f32; field.len()];
     let mut row = vec![0f64; nx.max(ny)];
     let mut tmp = vec![0f64; nt];
-    for l in 0..tables.f_irra.len() / (nt * 3) {
+    for l in 0..field.len() / (nt * 3) {
         for c in 0..3 {
-            let at = |t: usize| tables.f_irra[(l * nt + t) * 3 + c] as f64;
+            let at = |t: usize| field[(l * nt + t) * 3 + c] as f64;
             // Along x: a centred periodic box of widths[0] texels.
             for j in 0..ny {
                 for i in 0..nx {
@@ -368,10 +390,20 @@ pub fn project(
 ) -> Result<Samples, CoreError> {
     let bands = settings.bands;
     let nk = bands * bands;
+    // The fields projected: all of f_irra, or its unscattered and scattered parts.
+    let fields: Vec<Vec<f32>> = match settings.kernel {
+        CoreKernel::Classical => vec![filtered_irradiance(tables, spacing)],
+        CoreKernel::Split => {
+            let direct = tables.f_irra_direct.as_ref().ok_or(MissingUnscattered)?;
+            let scattered: Vec<f32> = tables.f_irra.iter().zip(direct).map(|(a, b)| a - b).collect();
+            vec![filtered_field(tables, direct, spacing), filtered_field(tables, &scattered, spacing)]
+        }
+    };
+    let parts = fields.len();
+    let nk = nk * parts;
     let placed = place_samples(mesh, spacing, settings.seed);
     let dirs = ProjectionDirections::new(tables.settings.light_n, settings.sub_directions);
     let nt = tables.texels();
-    let f_irra = filtered_irradiance(tables, spacing);
     let eps = ray_epsilon(mesh);
     let done = AtomicUsize::new(0);
     let total = placed.len().max(1);
@@ -385,22 +417,24 @@ pub fn project(
             let mut pos = Vec::with_capacity(part.len());
             let mut areas = Vec::with_capacity(part.len());
             let mut coeffs = vec![0f32; part.len() * nk * 3];
-            let mut y = vec![0.0; nk];
+            let mut y = vec![0.0; bands * bands];
             let mut acc = vec![0.0f64; nk * 3];
             for (s, &(tri, b1, b2, area)) in part.iter().enumerate() {
                 let x = surface_point(mesh, tri as usize, b1, b2, tables.tile_mm, tables.settings.texels);
                 acc.iter_mut().for_each(|a| *a = 0.0);
                 for (d, &d_loc) in dirs.dirs.iter().enumerate() {
-                    let mut f = [0.0f64; 3];
+                    let mut f = [[0.0f64; 3]; 2];
                     for &(l, w) in &dirs.lookups[d] {
                         if w != 0.0 {
                             let base = (l * nt + x.texel) * 3;
-                            for c in 0..3 {
-                                f[c] += w * f_irra[base + c] as f64;
+                            for (p, field) in fields.iter().enumerate() {
+                                for c in 0..3 {
+                                    f[p][c] += w * field[base + c] as f64;
+                                }
                             }
                         }
                     }
-                    if f == [0.0; 3] {
+                    if f == [[0.0; 3]; 2] {
                         continue;
                     }
                     let w = x.to_world(d_loc);
@@ -409,9 +443,12 @@ pub fn project(
                     }
                     sh::eval(bands, w.as_dvec3(), &mut y).map_err(|e| CoreError::Mesh(e.to_string()))?;
                     let wt = dirs.weights[d];
-                    for k in 0..nk {
-                        for c in 0..3 {
-                            acc[k * 3 + c] += wt * f[c] * y[k];
+                    let nb = bands * bands;
+                    for p in 0..parts {
+                        for k in 0..nb {
+                            for c in 0..3 {
+                                acc[(p * nb + k) * 3 + c] += wt * f[p][c] * y[k];
+                            }
                         }
                     }
                 }
@@ -428,6 +465,7 @@ pub fn project(
         .collect();
     let mut out = Samples {
         bands,
+        parts,
         positions: Vec::with_capacity(placed.len()),
         areas: Vec::with_capacity(placed.len()),
         coeffs: Vec::with_capacity(placed.len() * nk * 3),
@@ -461,6 +499,7 @@ struct Node {
 /// The samples in a kd-tree with aggregated coefficients.
 pub struct ClusterTree {
     bands: usize,
+    parts: usize,
     nodes: Vec<Node>,
     /// Area-weighted coefficient sums per node, `[node][k][c]`.
     sums: Vec<f32>,
@@ -503,49 +542,81 @@ impl NearField {
     }
 }
 
+/// The kernels of a query: the dipole, and for the split kernel the
+/// diffuse-incidence dipole with its own near-field integral.
+#[derive(Clone, Copy, Debug)]
+pub struct Kernels<'a> {
+    /// The dipole (the first coefficient set).
+    pub dipoles: &'a [Dipole; 3],
+    /// The diffuse-incidence dipole and `integral_0^radius R_x 2 pi r dr` (the second set).
+    pub diffuse: Option<(&'a [DiffuseDipole; 3], [f64; 3])>,
+    /// The near field.
+    pub near: NearField,
+}
+
+impl Kernels<'_> {
+    fn parts(&self) -> usize {
+        if self.diffuse.is_some() { 2 } else { 1 }
+    }
+}
+
 /// Accumulates one query's sum: far samples by point value, near samples
-/// into the ratio estimator.
+/// into the ratio estimator (per coefficient set).
 struct Accumulator<'a> {
-    dipoles: &'a [Dipole; 3],
-    near: NearField,
+    k: Kernels<'a>,
     num: Vec<f64>,
-    den: [f64; 3],
+    den: [[f64; 3]; 2],
 }
 
 impl<'a> Accumulator<'a> {
-    fn new(dipoles: &'a [Dipole; 3], near: NearField, nk3: usize) -> Self {
-        Accumulator { dipoles, near, num: vec![0.0; nk3], den: [0.0; 3] }
-    }
-
-    fn rd(&self, r: f64) -> [f64; 3] {
-        [self.dipoles[0].rd(r), self.dipoles[1].rd(r), self.dipoles[2].rd(r)]
+    fn new(k: Kernels<'a>, width: usize) -> Self {
+        Accumulator { k, num: vec![0.0; width], den: [[0.0; 3]; 2] }
     }
 
     /// A sample (or cluster, far only) at distance `r` with area-weighted
-    /// coefficients `coeffs` and area `area`.
+    /// coefficients `coeffs` (all sets) and area `area`.
     fn add(&mut self, out: &mut [f64], r: f64, coeffs: &[f32], area: f64) {
-        let rd = self.rd(r);
-        let target = if r < self.near.radius {
-            for c in 0..3 {
-                self.den[c] += rd[c] * area;
-            }
-            &mut self.num[..]
-        } else {
-            out
-        };
-        for (k, chunk) in coeffs.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                target[k * 3 + c] += rd[c] * chunk[c] as f64;
+        let near = r < self.k.near.radius;
+        let per = coeffs.len() / self.k.parts();
+        for p in 0..self.k.parts() {
+            let rd: [f64; 3] = match (p, self.k.diffuse) {
+                (1, Some((x, _))) => {
+                    // R_x diverges like 1/r: inside the near field only the weights'
+                    // shape matters, so keep them finite at a sample on the point.
+                    let r = if near { r.max(0.05 * self.k.near.radius) } else { r };
+                    std::array::from_fn(|c| x[c].rd(r))
+                }
+                _ => std::array::from_fn(|c| self.k.dipoles[c].rd(r)),
+            };
+            let target = if near {
+                for c in 0..3 {
+                    self.den[p][c] += rd[c] * area;
+                }
+                &mut self.num[p * per..(p + 1) * per]
+            } else {
+                &mut out[p * per..(p + 1) * per]
+            };
+            for (k, chunk) in coeffs[p * per..(p + 1) * per].chunks_exact(3).enumerate() {
+                for c in 0..3 {
+                    target[k * 3 + c] += rd[c] * chunk[c] as f64;
+                }
             }
         }
     }
 
     fn finish(&self, out: &mut [f64]) {
-        for c in 0..3 {
-            if self.den[c] > 0.0 {
-                let s = self.near.within[c] / self.den[c];
-                for k in 0..out.len() / 3 {
-                    out[k * 3 + c] += s * self.num[k * 3 + c];
+        let per = out.len() / self.k.parts();
+        for p in 0..self.k.parts() {
+            let within = match (p, self.k.diffuse) {
+                (1, Some((_, w))) => w,
+                _ => self.k.near.within,
+            };
+            for c in 0..3 {
+                if self.den[p][c] > 0.0 {
+                    let s = within[c] / self.den[p][c];
+                    for k in 0..per / 3 {
+                        out[p * per + k * 3 + c] += s * self.num[p * per + k * 3 + c];
+                    }
                 }
             }
         }
@@ -555,10 +626,11 @@ impl<'a> Accumulator<'a> {
 impl ClusterTree {
     /// Builds the tree; sample coefficients are weighted by their areas.
     pub fn new(samples: &Samples) -> ClusterTree {
-        let nk3 = samples.bands * samples.bands * 3;
+        let nk3 = samples.bands * samples.bands * 3 * samples.parts;
         let mut order: Vec<u32> = (0..samples.positions.len() as u32).collect();
         let mut tree = ClusterTree {
             bands: samples.bands,
+            parts: samples.parts,
             nodes: vec![],
             sums: vec![],
             positions: vec![],
@@ -579,7 +651,7 @@ impl ClusterTree {
     }
 
     fn build(&mut self, s: &Samples, order: &mut [u32], offset: usize) -> u32 {
-        let nk3 = s.bands * s.bands * 3;
+        let nk3 = s.bands * s.bands * 3 * s.parts;
         let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
         let mut centroid = glam::DVec3::ZERO;
         let mut area = 0.0f64;
@@ -634,12 +706,20 @@ impl ClusterTree {
     /// clusters entirely outside the near field. Returns the number of
     /// kernel evaluations.
     pub fn evaluate(&self, dipoles: &[Dipole; 3], near: NearField, x: Vec3, error: f64, out: &mut [f64]) -> usize {
-        let nk3 = self.bands * self.bands * 3;
+        self.evaluate_with(Kernels { dipoles, diffuse: None, near }, x, error, out)
+    }
+
+    /// [`ClusterTree::evaluate`] with both kernels of the split kernel
+    /// (`out` holds every coefficient set, `[part][k][c]`).
+    pub fn evaluate_with(&self, kernels: Kernels, x: Vec3, error: f64, out: &mut [f64]) -> usize {
+        assert_eq!(kernels.parts(), self.parts, "one kernel per coefficient set");
+        let near = kernels.near;
+        let nk3 = self.bands * self.bands * 3 * self.parts;
         out[..nk3].iter_mut().for_each(|o| *o = 0.0);
         if self.nodes.is_empty() {
             return 0;
         }
-        let mut acc = Accumulator::new(dipoles, near, nk3);
+        let mut acc = Accumulator::new(kernels, nk3);
         let mut evals = 0;
         let mut stack = vec![0u32];
         let r2 = near.radius * near.radius;
@@ -671,9 +751,15 @@ impl ClusterTree {
 /// The brute-force sum `sum_i R_d(|x_i - x|) A_i G_i` over all samples,
 /// with the same near field as [`ClusterTree::evaluate`].
 pub fn brute_force(samples: &Samples, dipoles: &[Dipole; 3], near: NearField, x: Vec3) -> Vec<f64> {
-    let nk3 = samples.bands * samples.bands * 3;
+    brute_force_with(samples, Kernels { dipoles, diffuse: None, near }, x)
+}
+
+/// [`brute_force`] with both kernels of the split kernel.
+pub fn brute_force_with(samples: &Samples, kernels: Kernels, x: Vec3) -> Vec<f64> {
+    assert_eq!(kernels.parts(), samples.parts, "one kernel per coefficient set");
+    let nk3 = samples.bands * samples.bands * 3 * samples.parts;
     let mut out = vec![0.0; nk3];
-    let mut acc = Accumulator::new(dipoles, near, nk3);
+    let mut acc = Accumulator::new(kernels, nk3);
     let mut weighted = vec![0f32; nk3];
     for (i, p) in samples.positions.iter().enumerate() {
         let r = (*p - x).length() as f64;
@@ -727,7 +813,12 @@ pub fn spacing(mesh: &Mesh, dipoles: &[Dipole; 3], settings: &CoreSettings) -> f
 
 /// The per-texel interreflection factor `1 / (1 - R_d,tot <f_back>)` of a
 /// material over a core (`[texel][c]`).
-pub fn series_factors(tables: &Tables, core: &HomogeneousCore, series: Series) -> Result<Vec<[f64; 3]>, CoreError> {
+pub fn series_factors(
+    tables: &Tables,
+    core: &HomogeneousCore,
+    series: Series,
+    kernel: CoreKernel,
+) -> Result<Vec<[f64; 3]>, CoreError> {
     let nt = tables.texels();
     if series == Series::None {
         return Ok(vec![[1.0; 3]; nt]);
@@ -737,8 +828,10 @@ pub fn series_factors(tables: &Tables, core: &HomogeneousCore, series: Series) -
     // it is uniform over the tile anyway.
     let slab = SlabCore::new(core, tables.settings.texels, tile, 1e-2, 8.0 * tile[0].hypot(tile[1]))?;
     let back: Vec<[f64; 3]> = (0..nt).map(|t| std::array::from_fn(|c| tables.f_back[t * 3 + c] as f64)).collect();
-    let avg = slab.footprint_back(&back);
-    let tot = slab.total();
+    // Bounced light arrives diffuse: under the split kernel its footprint and
+    // total are the diffuse-incidence dipole's.
+    let avg = slab.footprint_back_with(&back, kernel);
+    let tot = slab.total_bounced(kernel);
     Ok(avg.iter().map(|b| std::array::from_fn(|c| 1.0 / (1.0 - (tot[c] * b[c]).clamp(0.0, 0.999_999)))).collect())
 }
 
@@ -753,6 +846,8 @@ pub struct Prepared {
     pub near: NearField,
     /// The dipoles.
     pub dipoles: [Dipole; 3],
+    /// The diffuse-incidence dipoles and their near-field integrals (split kernel).
+    pub diffuse: Option<([DiffuseDipole; 3], [f64; 3])>,
     /// Interreflection factor per texel.
     pub factors: Vec<[f64; 3]>,
     /// Sample spacing, mm.
@@ -777,9 +872,16 @@ pub fn prepare(
     let spacing = spacing(mesh, &dipoles, settings);
     let samples = project(mesh, bvh, tables, settings, spacing, progress, cancel)?;
     let tree = ClusterTree::new(&samples);
+    let near = NearField::new(&dipoles, spacing);
+    let diffuse = (settings.kernel == CoreKernel::Split).then(|| {
+        let x = dipoles.map(DiffuseDipole::new);
+        let within = std::array::from_fn(|c| x[c].within(near.radius));
+        (x, within)
+    });
     Ok(Prepared {
-        near: NearField::new(&dipoles, spacing),
-        factors: series_factors(tables, core, settings.series)?,
+        near,
+        diffuse,
+        factors: series_factors(tables, core, settings.series, settings.kernel)?,
         samples,
         tree,
         dipoles,
@@ -802,6 +904,9 @@ impl Prepared {
         cancel: &AtomicBool,
     ) -> Result<(Vec<f32>, usize), CoreError> {
         let nk3 = self.samples.bands * self.samples.bands * 3;
+        let width = nk3 * self.samples.parts;
+        let kernels =
+            Kernels { dipoles: &self.dipoles, diffuse: self.diffuse.as_ref().map(|(x, w)| (x, *w)), near: self.near };
         let done = AtomicUsize::new(0);
         let evals = AtomicUsize::new(0);
         let mut coeffs = vec![0f32; vertices.len() * nk3];
@@ -810,20 +915,21 @@ impl Prepared {
             if cancel.load(Ordering::Relaxed) {
                 return Err(CoreError::Cancelled);
             }
-            let mut acc = vec![0.0; nk3];
+            let mut acc = vec![0.0; width];
             let mut e = 0;
             for (i, o) in out.chunks_exact_mut(nk3).enumerate() {
                 let v = vertices[chunk * CHUNK + i];
                 let x = mesh.positions[v];
                 if brute {
-                    acc = brute_force(&self.samples, &self.dipoles, self.near, x);
+                    acc = brute_force_with(&self.samples, kernels, x);
                     e += self.samples.positions.len();
                 } else {
-                    e += self.tree.evaluate(&self.dipoles, self.near, x, error, &mut acc);
+                    e += self.tree.evaluate_with(kernels, x, error, &mut acc);
                 }
                 let f = self.factors[texel_of(mesh.uv_mm[v], tables.tile_mm, tables.settings.texels)];
                 for (k, o) in o.iter_mut().enumerate() {
-                    *o = (acc[k] * f[k % 3] / PI) as f32;
+                    let sum: f64 = (0..self.samples.parts).map(|p| acc[p * nk3 + k]).sum();
+                    *o = (sum * f[k % 3] / PI) as f32;
                 }
             }
             evals.fetch_add(e, Ordering::Relaxed);
@@ -879,7 +985,7 @@ pub fn direct(
     let f_irra = filtered_irradiance(tables, near.radius / NEAR_SPACINGS);
     let eps = ray_epsilon(mesh);
     let mut out = [0.0; 3];
-    let mut acc = Accumulator::new(dipoles, near, 3);
+    let mut acc = Accumulator::new(Kernels { dipoles, diffuse: None, near }, 3);
     for &(tri, b1, b2, area) in placed {
         let s = surface_point(mesh, tri as usize, b1, b2, tables.tile_mm, tables.settings.texels);
         let local = s.to_local(w_l);

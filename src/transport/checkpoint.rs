@@ -15,8 +15,9 @@ use std::path::{Path, PathBuf};
 
 /// Container kind of a unit checkpoint.
 pub const KIND: &[u8; 4] = b"UNIT";
-/// Layout version.
-pub const VERSION: u32 = 1;
+/// Layout version (2: a light entry holds `f_irra_direct` after `f_irra_se`;
+/// version-1 checkpoints are refused and their units recomputed).
+pub const VERSION: u32 = 2;
 
 /// The JSON header of a unit checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -54,6 +55,7 @@ pub fn save(dir: &Path, key: &str, u: usize, unit: &Unit) -> Result<(), AssetErr
                 put(&l.f_shell_se);
                 put(&l.f_irra);
                 put(&l.f_irra_se);
+                put(&l.f_irra_direct);
             }
             (ls.iter().map(|l| l.light).collect(), ls.iter().map(|l| l.events).collect())
         }
@@ -106,8 +108,13 @@ pub fn load(dir: &Path, key: &str, u: usize, expect: &Expect) -> Result<Option<U
         )));
     }
     let per = if expect.lights.is_empty() { 1 } else { expect.lights.len() };
-    let want: Vec<usize> =
-        (0..per).flat_map(|_| [expect.radiance_len, expect.radiance_len, expect.down_len, expect.down_len]).collect();
+    let want: Vec<usize> = if expect.lights.is_empty() {
+        vec![expect.radiance_len, expect.radiance_len, expect.down_len, expect.down_len]
+    } else {
+        (0..per)
+            .flat_map(|_| [expect.radiance_len, expect.radiance_len, expect.down_len, expect.down_len, expect.down_len])
+            .collect()
+    };
     if h.arrays != want {
         return Err(AssetError::Header(format!("{}: array lengths {:?}, expected {:?}", p.display(), h.arrays, want)));
     }
@@ -134,6 +141,7 @@ pub fn load(dir: &Path, key: &str, u: usize, expect: &Expect) -> Result<Option<U
                 f_shell_se: next("f_shell_se")?,
                 f_irra: next("f_irra")?,
                 f_irra_se: next("f_irra_se")?,
+                f_irra_direct: next("f_irra_direct")?,
                 events: h.events.get(i).copied().unwrap_or(0),
             });
         }

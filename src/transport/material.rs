@@ -1,6 +1,6 @@
 //! The material asset: the tabulated shell transport of one base volume.
 //!
-//! File layout: the [`crate::asset`] container with kind `MAT `, version 1.
+//! File layout: the [`crate::asset`] container with kind `MAT `, version 2.
 //! The JSON header is [`Header`]; the payload is, in this order, each as
 //! little-endian f32 with channel fastest, then texel (`ty * TX + tx`), then
 //! view, then light:
@@ -11,6 +11,12 @@
 //! | `f_core`, `f_core_se` | `[view][texel][3]` | 1 |
 //! | `f_irra`, `f_irra_se` | `[light][texel][3]` | 1 |
 //! | `f_back`, `f_back_se` | `[texel][3]` | 1 |
+//! | `f_irra_direct` | `[light][texel][3]` | 1 |
+//!
+//! `f_irra_direct` (version 2) is the unscattered part of `f_irra`, which the
+//! split-incidence core kernel needs ([`crate::core::slab::CoreKernel`]).
+//! Version-1 files (without it) still load, with `f_irra_direct = None`;
+//! the classical kernel works on them and the split kernel refuses them.
 //!
 //! `*_se` is the standard error of the value beside it. Directions are the
 //! samples of [`crate::hemisphere::Hemisphere`] with `n = view_n` and
@@ -24,7 +30,9 @@ use std::path::Path;
 /// Container kind of a material file.
 pub const KIND: &[u8; 4] = b"MAT ";
 /// Layout version this build reads and writes.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
+/// The previous layout, still read: no `f_irra_direct`.
+pub const VERSION_1: u32 = 1;
 
 /// The tabulated functions with their standard errors.
 #[derive(Clone, Debug, PartialEq)]
@@ -49,6 +57,9 @@ pub struct Tables {
     pub f_back: Vec<f32>,
     /// Standard error of `f_back`.
     pub f_back_se: Vec<f32>,
+    /// `f_irra_direct[light][texel][c]`: the unscattered (collimated) part of
+    /// `f_irra`, computed deterministically; `None` in a version-1 file.
+    pub f_irra_direct: Option<Vec<f32>>,
     /// Scattering events traced in all.
     pub events: u64,
 }
@@ -108,12 +119,21 @@ impl Tables {
         ] {
             put_f32s(&mut payload, a.iter().copied());
         }
-        asset::encode(KIND, VERSION, &header, &payload)
+        match &self.f_irra_direct {
+            Some(d) => {
+                put_f32s(&mut payload, d.iter().copied());
+                asset::encode(KIND, VERSION, &header, &payload)
+            }
+            // Without the unscattered part the file is a version-1 file.
+            None => asset::encode(KIND, VERSION_1, &header, &payload),
+        }
     }
 
     /// Decodes a material file, returning the tables, header and content id.
     pub fn decode(bytes: &[u8]) -> Result<(Tables, Header, String), AssetError> {
-        let d = asset::decode::<Header>(bytes, KIND, VERSION)?;
+        let version = bytes.get(8..12).map(|b| u32::from_le_bytes(b.try_into().unwrap()));
+        let v1 = version == Some(VERSION_1);
+        let d = asset::decode::<Header>(bytes, KIND, if v1 { VERSION_1 } else { VERSION })?;
         let s = &d.header.settings;
         s.validate().map_err(|e| AssetError::Header(e.to_string()))?;
         let [ls, lc, li, lb] = Tables::lengths(s);
@@ -129,12 +149,16 @@ impl Tables {
             f_irra_se: vec![],
             f_back: vec![],
             f_back_se: vec![],
+            f_irra_direct: None,
             events: d.header.events,
         };
         t.f_irra = r.f32s(li, "f_irra")?;
         t.f_irra_se = r.f32s(li, "f_irra_se")?;
         t.f_back = r.f32s(lb, "f_back")?;
         t.f_back_se = r.f32s(lb, "f_back_se")?;
+        if !v1 {
+            t.f_irra_direct = Some(r.f32s(li, "f_irra_direct")?);
+        }
         r.finish()?;
         if !(t.tile_mm[0].is_finite() && t.tile_mm[1].is_finite() && t.tile_mm[0] > 0.0 && t.tile_mm[1] > 0.0) {
             return Err(AssetError::Header(format!("tile_mm {:?} must be finite and positive", t.tile_mm)));
@@ -142,6 +166,7 @@ impl Tables {
         if [&t.f_shell, &t.f_shell_se, &t.f_core, &t.f_core_se, &t.f_irra, &t.f_irra_se, &t.f_back, &t.f_back_se]
             .iter()
             .any(|a| a.iter().any(|x| !x.is_finite()))
+            || t.f_irra_direct.as_ref().is_some_and(|a| a.iter().any(|x| !x.is_finite()))
         {
             return Err(AssetError::Payload("a tabulated value is not finite".into()));
         }

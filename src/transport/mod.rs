@@ -55,8 +55,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-/// Changes whenever the estimator's results or a unit's layout change.
-pub const ESTIMATOR_VERSION: &str = "nee-groupmis-pathmis-1";
+/// Changes whenever the estimator's results or a unit's layout change
+/// (2: a light unit carries the unscattered part of `f_irra`).
+pub const ESTIMATOR_VERSION: &str = "nee-groupmis-pathmis-2";
 
 /// Largest accumulator (light group x views x texels x 3 values) a unit may
 /// hold: 2^30 f32 values, 4 GiB.
@@ -171,6 +172,8 @@ pub struct LightUnit {
     pub f_irra: Vec<f32>,
     /// Standard error of `f_irra`.
     pub f_irra_se: Vec<f32>,
+    /// The unscattered (collimated) part of `f_irra`, `[texel][channel]`.
+    pub f_irra_direct: Vec<f32>,
     /// Scattering events traced (for throughput reports).
     pub events: u64,
 }
@@ -400,6 +403,7 @@ impl<'a> Precompute<'a> {
                 f_shell_se: split(&rs, j),
                 f_irra: d.iter().zip(&direct).map(|(a, b)| (a + b) as f32).collect(),
                 f_irra_se: dse.iter().zip(&direct_se).map(|(a, b)| (a * a + b * b).sqrt() as f32).collect(),
+                f_irra_direct: direct.iter().map(|&x| x as f32).collect(),
                 events: if j == 0 { events } else { 0 },
             });
         }
@@ -604,6 +608,7 @@ impl<'a> Precompute<'a> {
             f_shell_se: lights.iter().flat_map(|l| l.f_shell_se.iter().copied()).collect(),
             f_irra: lights.iter().flat_map(|l| l.f_irra.iter().copied()).collect(),
             f_irra_se: lights.iter().flat_map(|l| l.f_irra_se.iter().copied()).collect(),
+            f_irra_direct: Some(lights.iter().flat_map(|l| l.f_irra_direct.iter().copied()).collect()),
             f_core: core.f_core,
             f_core_se: core.f_core_se,
             f_back: core.f_back,
