@@ -279,9 +279,12 @@ fn core_radiance_of_extreme_cores() {
             assert!(vals.iter().all(|x| *x == 0.0), "{name}: no scattering core returns nothing");
         }
         if name == "nearly transparent" {
-            // z_r = 5e7 mm on a 5 mm sphere: R_d is about 1e-17 / mm^2 over the
-            // whole object, so L_c is of order R_d A f_irra / pi, below 1e-12.
-            assert!(vals.iter().all(|x| x.abs() < 1e-9), "{name}: L_c up to {}", max(vals));
+            // z_r = 5e7 mm on a 5 mm sphere: the classical R_d is about
+            // 1e-17 / mm^2 over the whole object; the diffuse-incidence kernel
+            // (the default for scattered light) adds sources near the surface,
+            // of weight sigma_t' = 2e-8 / mm, so L_c is of order 1e-8 or less
+            // (measured 2.2e-9), against 1.9e-3 before the spacing cap.
+            assert!(vals.iter().all(|x| x.abs() < 1e-6), "{name}: L_c up to {}", max(vals));
         }
         lit.push((name, dc));
     }
