@@ -11,12 +11,17 @@
 //! the frame at one pixel per texel, so the frame and the reference image
 //! are the same texels.
 //!
-//! What remains, measured: the model's own error over the slab (shell +
-//! dipole core with the footprint series: -8.1 / -9.2 / -5.8 % on the tile
-//! mean in `core_slab_vs_reference`), plus compression and noise. The
-//! issue's goal of 3 % relative RMS is not met, because the slab model
-//! itself is 6-9 % low; the tolerance below is that measured model error
-//! plus the noise, and the GPU must add little to the model on the CPU.
+//! What remains, measured with the default split core kernel: tile means
+//! -2.5 / +2.9 / +1.7 % from the reference (the goal of 3 % is met),
+//! made of the slab model's own error (+1.7 / +5.0 / +2.1 % in
+//! `core_slab_vs_reference` terms, the diffuse kernel's excess at low
+//! albedo) and the mesh pipeline's (-4.1 / -2.0 / -0.4 %: core radiance on
+//! the mesh, compression, the finite plate), which partly cancel. With the
+//! paper's classical kernel the tile means were -13.1 / -10.5 / -6.3 %. The
+//! bound below, 8 %, is the larger of the two parts plus the noise, so that
+//! a cancellation that stops cancelling still passes while a lost factor
+//! (a texel layout, a unit, a missing term) fails; the GPU must add little
+//! to the model on the CPU.
 
 use std::sync::atomic::AtomicBool;
 
