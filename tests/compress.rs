@@ -771,3 +771,92 @@ fn environment_frames_see_less_error_than_the_function_measure() {
     }
     assert_eq!(rows.len(), 8);
 }
+
+/// What compression costs a rendered frame, local mode: the CPU twin of
+/// the GPU renderer on the compressed material against the CPU model
+/// renderer on the uncompressed tables (`srtf::object::render`), same
+/// object, camera and light, shadow rays in both, one ray per pixel
+/// centre. Both see the same (noisy) tables, so the difference is
+/// compression alone. Pixels: covered in both, texel unambiguous.
+/// `SRTF_FRAME_MATERIAL=jade.srtfmat cargo test --release --test compress
+/// frame_cost -- --ignored --nocapture`; figures in BENCHMARKS.md.
+#[test]
+#[ignore = "needs a material file (SRTF_FRAME_MATERIAL)"]
+fn frame_cost_of_compression() {
+    use srtf::reference::DirectionalLight;
+    use srtf::render::{FrameParams, bounds, cpu, framing_camera};
+    let Ok(path) = std::env::var("SRTF_FRAME_MATERIAL") else { return };
+    let (t, _, id) = Tables::load(std::path::Path::new(&path)).unwrap();
+    let mesh = srtf::mesh::builtin::Builtin::Torus.mesh();
+    let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).unwrap();
+    let object = srtf::object::ObjectAsset::precompute(
+        mesh,
+        &t,
+        &id,
+        &core,
+        // The classical kernel: it reads no unscattered f_irra, so older
+        // material files serve too, and compression does not touch L_c.
+        &{
+            let mut o = srtf::object::ObjectSettings::default();
+            o.core.kernel = srtf::core::slab::CoreKernel::Classical;
+            o
+        },
+        &|_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let (w, h) = (160, 120);
+    let camera = framing_camera(&object.mesh, DVec3::new(0.0, 0.6, 0.8).normalize(), DVec3::Y);
+    let light = DirectionalLight { direction: DVec3::new(0.4, 1.0, 0.6).normalize(), irradiance: [1.0; 3] };
+    let (centre, radius) = bounds(&object.mesh);
+    let rays = srtf::reference::mesh::CameraRays::new(&camera, centre, radius, w as f64 / h as f64).unwrap();
+    let model = srtf::object::render::render(
+        &object,
+        &t,
+        &[light],
+        &rays,
+        w,
+        h,
+        &srtf::object::render::ModelOptions { supersample: 1, ..Default::default() },
+    );
+    let mut params = FrameParams::local(camera, w as u32, h as u32, light);
+    params.shadows = true;
+    println!("k, quantisation: total ratio, local-mode ratio, frame rel RMS R/G/B, mean ratio");
+    let n_l = t.settings.light_n * t.settings.light_n;
+    for (k, quant) in [
+        (n_l, Quant::Fixed(Format::F32)),
+        (4, Options::default().quant),
+        (8, Options::default().quant),
+        (12, Options::default().quant),
+        (16, Options::default().quant),
+        (24, Options::default().quant),
+        (8, Quant::Fixed(Format::F32)),
+    ] {
+        let c = compress(&t, Some(&id), &Options { rank: Rank::Fixed(k), quant, ..Options::default() }).unwrap();
+        let f = cpu::render(&object, &c, &params).unwrap();
+        let (mut num, mut den, mut sa, mut sb) = ([0.0f64; 3], [0.0f64; 3], [0.0f64; 3], [0.0f64; 3]);
+        let mut n = 0;
+        for p in 0..w * h {
+            if f.triangle[p] == 0 || f.ambiguous[p] || model.coverage[p] < 1.0 {
+                continue;
+            }
+            n += 1;
+            for ch in 0..3 {
+                let (a, b) = (f.image.data[p][ch] as f64, model.image.data[p][ch] as f64);
+                num[ch] += (a - b).powi(2);
+                den[ch] += b * b;
+                sa[ch] += a;
+                sb[ch] += b;
+            }
+        }
+        let rel: Vec<String> = (0..3).map(|ch| format!("{:.4}", (num[ch] / den[ch]).sqrt())).collect();
+        let ratio: Vec<String> = (0..3).map(|ch| format!("{:.4}", sa[ch] / sb[ch])).collect();
+        println!(
+            "k {k:2} {quant:?}: {:.2}:1, local {:.2}:1, frame {} (mean ratio {}), {n} pixels",
+            c.report.total.ratio,
+            c.report.local_mode.ratio,
+            rel.join("/"),
+            ratio.join("/")
+        );
+    }
+}
