@@ -15,7 +15,7 @@ use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::{Image, encode_exr, encode_png};
 use srtf::object::{ObjectAsset, ObjectSettings};
 use srtf::reference::DirectionalLight;
-use srtf::render::gpu::{Interpolation, Renderer, Taps};
+use srtf::render::gpu::{Interpolation, Renderer, Skip, Taps};
 use srtf::render::{FrameParams, Mode, cpu, framing_camera};
 use srtf::transport::material::Tables;
 use std::path::PathBuf;
@@ -49,6 +49,21 @@ pub struct Args {
     /// stream's frames differ; a benchmark of one repeated frame may hide costs).
     #[arg(long, default_value_t = 0.0)]
     pub orbit_deg: f64,
+    /// Variants to run (comma-separated): auto, nearest-views,
+    /// nearest-views-lights, f32.
+    #[arg(long, value_delimiter = ',', default_value = "auto,nearest-views,nearest-views-lights,f32")]
+    pub variants: Vec<String>,
+    /// Modes to run (comma-separated): shadows, local, environment.
+    #[arg(long, value_delimiter = ',', default_value = "shadows,local,environment")]
+    pub modes: Vec<String>,
+    /// Shadow-map side, texels.
+    #[arg(long, default_value_t = 2048)]
+    pub shadow_map: u32,
+    /// Per-pass profile instead of the table: the process CPU ms per frame
+    /// with passes left out one after the other (each pass's cost is the
+    /// difference).
+    #[arg(long)]
+    pub profile: bool,
 }
 
 /// CPU time of this process (every thread, the software driver's included),
@@ -96,15 +111,28 @@ pub fn run(a: Args) -> Result<()> {
     };
     let object = Arc::new(object);
     let auto = compress(&tables, Some(&material_id), &Options::default())?;
-    let variants: Vec<(&str, Compressed)> = vec![
-        ("auto", auto.clone()),
-        ("auto, nearest views", auto.clone()),
-        ("auto, nearest views and lights", auto),
-        (
-            "f32",
-            compress(&tables, Some(&material_id), &Options { quant: Quant::Fixed(Format::F32), ..Options::default() })?,
-        ),
-    ];
+    let mut variants: Vec<(&str, Compressed)> = Vec::new();
+    for v in &a.variants {
+        variants.push(match v.as_str() {
+            "auto" => ("auto", auto.clone()),
+            "nearest-views" => ("auto, nearest views", auto.clone()),
+            "nearest-views-lights" => ("auto, nearest views and lights", auto.clone()),
+            "f32" => (
+                "f32",
+                compress(
+                    &tables,
+                    Some(&material_id),
+                    &Options { quant: Quant::Fixed(Format::F32), ..Options::default() },
+                )?,
+            ),
+            other => return Err(anyhow!("unknown variant {other:?}")),
+        });
+    }
+    for m in &a.modes {
+        if !["shadows", "local", "environment"].contains(&m.as_str()) {
+            return Err(anyhow!("unknown mode {m:?}"));
+        }
+    }
     // A sky with a warm sun patch, as in the GPU tests.
     let sun = SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.2, half_phi: 0.3, radiance: 20.0 };
     let env = project(&synthetic_sky(128, 64, sun), &EnvSettings::default())?;
@@ -124,10 +152,15 @@ pub fn run(a: Args) -> Result<()> {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );
     println!();
-    println!(
-        "| variant | mode | bytes uploaded | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | vs CPU twin |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    if a.profile {
+        println!("| variant | mode | pass | CPU ms / frame | frame with the passes above left out |");
+        println!("|---|---|---|---|---|");
+    } else {
+        println!(
+            "| variant | mode | bytes uploaded | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin |"
+        );
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    }
     for (name, material) in variants {
         let material = Arc::new(material);
         let (m2, o2) = (material.clone(), object.clone());
@@ -144,14 +177,18 @@ pub fn run(a: Args) -> Result<()> {
                 Ok(Arc::new((r, m, o)))
             })?
             .map_err(|e| anyhow!("{e}"))?;
-        for (mode_name, mode, shadows) in [
-            ("local, shadows", Mode::Local, true),
-            ("local, no shadows", Mode::Local, false),
-            ("environment", Mode::Environment, false),
+        for (key, mode_name, mode, shadows) in [
+            ("shadows", "local, shadows", Mode::Local, true),
+            ("local", "local, no shadows", Mode::Local, false),
+            ("environment", "environment", Mode::Environment, false),
         ] {
+            if !a.modes.iter().any(|m| m == key) {
+                continue;
+            }
             let mut params = FrameParams::local(camera.clone(), a.size, a.size, sun.clone());
             params.mode = mode;
             params.shadows = shadows;
+            params.shadow_map = a.shadow_map;
             if mode == Mode::Environment {
                 params.lights.clear();
                 params.environment = Some(env.clone());
@@ -161,6 +198,10 @@ pub fn run(a: Args) -> Result<()> {
                 let (res, p) = (res.clone(), p.clone());
                 gpu.run(move |ctx| res.0.render(ctx, &res.1, &res.2, &p, false))
             };
+            if a.profile {
+                profile(&gpu, &resident, &params, a.frames, name, mode_name)?;
+                continue;
+            }
             // Warm up (pipeline caches, target allocation), and check once.
             let first = frame(&resident, &params)??;
             let twin = cpu::render(&object, &material, &params)?;
@@ -226,9 +267,52 @@ pub fn run(a: Args) -> Result<()> {
             );
         }
     }
+    if a.profile {
+        return Ok(());
+    }
     println!();
     println!(
         "latency = render + readback + PNG encode of one frame (median); paper, Table 1: 31 fps local, 17 fps environment on a 2004 GPU"
     );
+    Ok(())
+}
+
+type Resident = Arc<(Renderer, srtf::render::gpu::GpuMaterial, srtf::render::gpu::GpuObject)>;
+
+/// Prints the CPU ms per frame of `params` with the passes left out one
+/// after the other, from the last pass to the first.
+fn profile(gpu: &Gpu, res: &Resident, params: &FrameParams, frames: usize, name: &str, mode: &str) -> Result<()> {
+    let steps: [(&str, fn(&mut Skip)); 6] = [
+        ("", |_| {}),
+        ("resolve (shading)", |s| s.resolve = true),
+        ("visibility draw", |s| s.visibility_draw = true),
+        ("shadow draw", |s| s.shadow_draw = true),
+        ("shadow clear", |s| s.shadow_pass = true),
+        ("vertex pass", |s| s.vertex = true),
+    ];
+    let run = |skip: Skip| -> Result<f64> {
+        let (res, p) = (res.clone(), params.clone());
+        let frame = || {
+            let (res, p) = (res.clone(), p.clone());
+            gpu.run(move |ctx| res.0.render_skipping(ctx, &res.1, &res.2, &p, false, skip))
+        };
+        frame()??;
+        let cpu0 = process_cpu_seconds();
+        for _ in 0..frames {
+            frame()??;
+        }
+        Ok((process_cpu_seconds() - cpu0) * 1e3 / frames as f64)
+    };
+    let mut skip = Skip::default();
+    let mut times = Vec::new();
+    for (_, f) in steps {
+        f(&mut skip);
+        times.push(run(skip)?);
+    }
+    println!("| {name} | {mode} | (whole frame) | {:.1} | |", times[0]);
+    for i in 1..steps.len() {
+        println!("| {name} | {mode} | {} | {:.1} | {:.1} |", steps[i].0, times[i - 1] - times[i], times[i]);
+    }
+    println!("| {name} | {mode} | rest: buffers, clears, submit, readback | {:.1} | |", times[5]);
     Ok(())
 }

@@ -227,6 +227,24 @@ pub struct Interpolation {
     pub lights: Taps,
 }
 
+/// Passes a profiling frame leaves out ([`Renderer::render_skipping`], for
+/// `srtf bench render --profile`): the cost of a pass is the difference in
+/// process CPU time with and without it. A frame with a pass left out is not
+/// a valid image.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Skip {
+    /// The per-vertex compute pass.
+    pub vertex: bool,
+    /// The shadow maps' draws (their clears stay).
+    pub shadow_draw: bool,
+    /// The shadow-map passes, clears included.
+    pub shadow_pass: bool,
+    /// The visibility draw (its clears stay).
+    pub visibility_draw: bool,
+    /// The shading (resolve) dispatch.
+    pub resolve: bool,
+}
+
 /// The pipelines, built once per device; frames of any size and object.
 pub struct Renderer {
     raster: wgpu::RenderPipeline,
@@ -675,6 +693,19 @@ impl Renderer {
         params: &FrameParams,
         triangles: bool,
     ) -> Result<GpuFrame, RenderError> {
+        self.render_skipping(ctx, material, object, params, triangles, Skip::default())
+    }
+
+    /// [`Renderer::render`] leaving out the passes `skip` names (profiling).
+    pub fn render_skipping(
+        &self,
+        ctx: &GpuContext,
+        material: &GpuMaterial,
+        object: &GpuObject,
+        params: &FrameParams,
+        triangles: bool,
+        skip: Skip,
+    ) -> Result<GpuFrame, RenderError> {
         let started = Instant::now();
         let device = &ctx.device;
         let (centre, radius) = (object.centre, object.radius);
@@ -778,7 +809,7 @@ impl Renderer {
                 object.transfer_dims.as_entire_binding(),
             ]),
         });
-        {
+        if !skip.vertex {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("srtf vertex pass"),
                 timestamp_writes: None,
@@ -798,7 +829,7 @@ impl Renderer {
         });
         let draw = (object.triangle_count * 3) as u32;
         // (2) shadow maps.
-        for l in 0..layers {
+        for l in 0..if skip.shadow_pass { 0 } else { layers } {
             let view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2),
                 base_array_layer: l,
@@ -827,7 +858,7 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            if shadows {
+            if shadows && !skip.shadow_draw {
                 pass.set_pipeline(&self.shadow);
                 pass.set_bind_group(0, &raster_bg, &[]);
                 pass.set_bind_group(1, &pass_bg, &[]);
@@ -870,12 +901,14 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.raster);
-            pass.set_bind_group(0, &raster_bg, &[]);
-            pass.draw(0..draw, 0..1);
+            if !skip.visibility_draw {
+                pass.set_pipeline(&self.raster);
+                pass.set_bind_group(0, &raster_bg, &[]);
+                pass.draw(0..draw, 0..1);
+            }
         }
         // (4) shading.
-        {
+        if !skip.resolve {
             let tri_view = targets.triangle.create_view(&Default::default());
             let bary_view = targets.bary.create_view(&Default::default());
             let shadow_view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
