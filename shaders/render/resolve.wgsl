@@ -6,7 +6,7 @@
 // `vertex.wgsl` interpolated barycentrically:
 //   local:       sum_l [f_shell(t, w_v, w_l) V_l + f_core(t, w_v) max(0, L_c(w_l))] E_l
 //   environment: sum_i c_i(t, w_v) (M_T L)_i + f_core(t, w_v) max(0, sum_k c_k L_k)
-// Uncovered pixels return at once. Compressed arrays are storage buffers of
+// It runs over the covered pixels only, as `compact.wgsl` lists them. Compressed arrays are storage buffers of
 // the packed codes (`srtf::compress::quant`), decoded here: on a software
 // rasteriser a buffer load is far cheaper than a texture fetch.
 #import shared/render.wgsl
@@ -19,6 +19,7 @@
 @group(0) @binding(5) var vis_bary: texture_2d<f32>;
 @group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
 @group(0) @binding(7) var output: texture_storage_2d<rgba32float, write>;
+@group(0) @binding(8) var<storage, read> covered: Covered;
 
 @group(1) @binding(0) var<storage, read> material: Material;
 // The packed codes of the four arrays (maps, weights, shell SH, core), one
@@ -35,6 +36,32 @@
 // `srtf bench render` reports against the bilinear one.
 override VIEW_TAPS: u32 = 4u;
 override LIGHT_TAPS: u32 = 4u;
+
+// The material's layout (`Material`'s grid, terms, formats and scalars),
+// fixed per pipeline: `src/render/gpu.rs` builds one per layout. llvmpipe
+// runs every case of a switch and every side of a branch that steers on a
+// value read from a buffer, and keeps loops over such counts rolled, with
+// the per-pixel arrays indexed dynamically; with these constants the decode
+// is one case, the loops unroll and the arrays become registers (local
+// mode: 2.3x less CPU per frame).
+override TEXELS_X: u32 = 1u;
+override TEXELS_Y: u32 = 1u;
+override VIEW_N: u32 = 1u;
+override LIGHT_N: u32 = 1u;
+// k, map channels, weight channels, shell SH coefficients.
+override TERMS: u32 = 1u;
+override MAP_CHANNELS: u32 = 1u;
+override WEIGHT_CHANNELS: u32 = 1u;
+override SH_COEFFS: u32 = 1u;
+// Formats of maps, weights, shell SH, core (`FMT_*`).
+override FMT_MAPS: u32 = 0u;
+override FMT_WEIGHTS: u32 = 0u;
+override FMT_SH: u32 = 0u;
+override FMT_CORE: u32 = 0u;
+// Scalars per unit of maps, weights, shell SH.
+override MAP_SCALARS: u32 = 1u;
+override WEIGHT_SCALARS: u32 = 1u;
+override SH_SCALARS: u32 = 1u;
 
 fn nearest(l: Lookup) -> Lookup {
     var best = 0u;
@@ -54,7 +81,14 @@ const MAX_SCALARS: u32 = 96u;
 // 1 weights, 2 shell SH, 3 core), decoded as the hardware would a texture
 // of its format.
 fn fetch(a: u32, t: u32) -> vec4<f32> {
-    let f = material.formats[a];
+    var f = FMT_MAPS;
+    if a == 1u {
+        f = FMT_WEIGHTS;
+    } else if a == 2u {
+        f = FMT_SH;
+    } else if a == 3u {
+        f = FMT_CORE;
+    }
     switch f {
         case 0u: {
             return unpack4x8unorm(codes[material.code_base[a] + t]);
@@ -86,7 +120,7 @@ fn offsets(base: u32, layer: u32) -> vec4<f32> {
 
 // f_core(t, view sample v), RGB (one layer per view).
 fn core_at(texel: u32, v: u32) -> vec3<f32> {
-    let nt = material.grid.x * material.grid.y;
+    let nt = TEXELS_X * TEXELS_Y;
     let code = fetch(3u, v * nt + texel);
     return (offsets(material.params.w, v) + scales(material.params.w, v) * code).xyz;
 }
@@ -94,15 +128,15 @@ fn core_at(texel: u32, v: u32) -> vec3<f32> {
 // The local shell term at view sample v for the light lookup `ls`:
 // sum_l a_l sum_j W[v][j][l] E[g(v)][j][t], RGB.
 fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
-    let k = material.terms.x;
-    let mc = material.terms.y;
-    let wc = material.terms.z;
-    let nt = material.grid.x * material.grid.y;
-    let nl = material.grid.w * material.grid.w;
+    let k = TERMS;
+    let mc = MAP_CHANNELS;
+    let wc = WEIGHT_CHANNELS;
+    let nt = TEXELS_X * TEXELS_Y;
+    let nl = LIGHT_N * LIGHT_N;
     // Weights: light-interpolated codes, then each map's scale and offset
     // (affine per map, so the bilinear sum commutes with it).
     var w: array<f32, 96>;
-    let ws = material.scalars.y;
+    let ws = WEIGHT_SCALARS;
     let wl = (ws + 3u) / 4u;
     let wsum = ls.weights.x + ls.weights.y + ls.weights.z + ls.weights.w;
     for (var q = 0u; q < wl; q++) {
@@ -125,7 +159,7 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
     // Maps of the view's group.
     var e: array<f32, 96>;
     let g = ptable[material.misc.x + v];
-    let ms = material.scalars.x;
+    let ms = MAP_SCALARS;
     let ml = (ms + 3u) / 4u;
     for (var q = 0u; q < ml; q++) {
         let code = fetch(0u, (g * ml + q) * nt + texel);
@@ -166,16 +200,16 @@ fn lit(l: u32, p: vec3<f32>, n_geom: vec3<f32>) -> bool {
     return q.z - s.half.y / s.forward.w <= depth;
 }
 
-@compute @workgroup_size(8, 8, 1)
-fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
-    if any(id.xy >= frame.size.xy) {
+// One invocation per covered pixel of `covered` (background pixels are
+// written by `compact.wgsl`).
+@compute @workgroup_size(COVERED_GROUP, 1, 1)
+fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if gid.x >= covered.count {
         return;
     }
+    let packed = covered.pixels[gid.x];
+    let id = vec2<u32>(packed & 0xffffu, packed >> 16u);
     let tri = textureLoad(vis_triangle, id.xy, 0).x;
-    if tri == 0u {
-        textureStore(output, id.xy, vec4<f32>(0.0));
-        return;
-    }
     let bary = textureLoad(vis_bary, id.xy, 0).xy;
     let b = vec3<f32>(1.0 - bary.x - bary.y, bary.x, bary.y);
     let t = tri - 1u;
@@ -196,7 +230,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     let tg = v0.tangent.xyz * b.x + v1.tangent.xyz * b.y + v2.tangent.xyz * b.z;
     let frame_l = local_frame(n, vec4<f32>(tg, v0.tangent.w), n_geom);
     let uv = v0.uv.xy * b.x + v1.uv.xy * b.y + v2.uv.xy * b.z;
-    let texel = texel_of(uv, material.tile.xy, material.grid.xy);
+    let texel = texel_of(uv, material.tile.xy, vec2<u32>(TEXELS_X, TEXELS_Y));
 
     let cam = frame.camera;
     var to_eye = -cam.forward.xyz;
@@ -208,7 +242,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     var wv = to_local(frame_l, to_eye);
     wv.z = max(wv.z, 1e-3);
-    var views = hemisphere_lookup(normalize(wv), material.grid.z, false);
+    var views = hemisphere_lookup(normalize(wv), VIEW_N, false);
     if VIEW_TAPS == 1u {
         views = nearest(views);
     }
@@ -227,7 +261,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
             var r = vec3<f32>(0.0);
             let local = to_local(frame_l, light.direction.xyz);
             if local.z > 0.0 && (frame.flags.x == 0u || lit(l, p, n_geom)) {
-                var ls = hemisphere_lookup(local, material.grid.w, true);
+                var ls = hemisphere_lookup(local, LIGHT_N, true);
                 if LIGHT_TAPS == 1u {
                     ls = nearest(ls);
                 }
@@ -244,9 +278,9 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
         }
     } else {
         let rows = frame.counts.z;
-        let nb = min(material.terms.w, rows);
-        let nt = material.grid.x * material.grid.y;
-        let ss = material.scalars.z;
+        let nb = min(SH_COEFFS, rows);
+        let nt = TEXELS_X * TEXELS_Y;
+        let ss = SH_SCALARS;
         let sl = (ss + 3u) / 4u;
         for (var c = 0u; c < 4u; c++) {
             let bv = views.weights[c];

@@ -84,6 +84,29 @@ struct Material {
     tile: vec4<f32>,
 }
 
+// Pixels per workgroup of the shading pass.
+const COVERED_GROUP: u32 = 64u;
+
+// The covered pixels (`compact.wgsl`): the first three words are the shading
+// pass's indirect dispatch (workgroups x, y, z: the frame sets (0, 1, 1)),
+// then the count, then each pixel as `y << 16 | x`.
+struct CoveredList {
+    groups: atomic<u32>,
+    one_y: u32,
+    one_z: u32,
+    count: atomic<u32>,
+    pixels: array<u32>,
+}
+
+// The same, read by the shading pass.
+struct Covered {
+    groups: u32,
+    one_y: u32,
+    one_z: u32,
+    count: u32,
+    pixels: array<u32>,
+}
+
 struct Vertex {
     position: vec4<f32>,
     normal: vec4<f32>,

@@ -282,9 +282,10 @@ type Resident = Arc<(Renderer, srtf::render::gpu::GpuMaterial, srtf::render::gpu
 /// Prints the CPU ms per frame of `params` with the passes left out one
 /// after the other, from the last pass to the first.
 fn profile(gpu: &Gpu, res: &Resident, params: &FrameParams, frames: usize, name: &str, mode: &str) -> Result<()> {
-    let steps: [(&str, fn(&mut Skip)); 6] = [
+    let steps: [(&str, fn(&mut Skip)); 7] = [
         ("", |_| {}),
         ("resolve (shading)", |s| s.resolve = true),
+        ("compaction", |s| s.compact = true),
         ("visibility draw", |s| s.visibility_draw = true),
         ("shadow draw", |s| s.shadow_draw = true),
         ("shadow clear", |s| s.shadow_pass = true),
@@ -313,6 +314,6 @@ fn profile(gpu: &Gpu, res: &Resident, params: &FrameParams, frames: usize, name:
     for i in 1..steps.len() {
         println!("| {name} | {mode} | {} | {:.1} | {:.1} |", steps[i].0, times[i - 1] - times[i], times[i]);
     }
-    println!("| {name} | {mode} | rest: buffers, clears, submit, readback | {:.1} | |", times[5]);
+    println!("| {name} | {mode} | rest: buffers, clears, submit, readback | {:.1} | |", times[steps.len() - 1]);
     Ok(())
 }

@@ -23,6 +23,7 @@
 pub const FILES: &[(&str, &str)] = &[
     ("shared/render.wgsl", include_str!("../../shaders/shared/render.wgsl")),
     ("shared/test_pattern.wgsl", include_str!("../../shaders/shared/test_pattern.wgsl")),
+    ("render/compact.wgsl", include_str!("../../shaders/render/compact.wgsl")),
     ("render/raster.wgsl", include_str!("../../shaders/render/raster.wgsl")),
     ("render/resolve.wgsl", include_str!("../../shaders/render/resolve.wgsl")),
     ("render/vertex.wgsl", include_str!("../../shaders/render/vertex.wgsl")),

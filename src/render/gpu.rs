@@ -14,10 +14,21 @@
 //!   dots the vertex's coefficients with the frame's lighting; (2) in local
 //!   mode with shadows, a depth-only pass per light into a shadow-map array
 //!   layer; (3) a visibility pass (`raster.wgsl`) writes the triangle and
-//!   barycentrics per pixel; (4) a compute pass (`resolve.wgsl`) shades each
-//!   covered pixel once (deferred shading; background pixels return at
-//!   once) into an `Rgba32Float` storage texture, which is copied to a
-//!   staging buffer with 256-byte-aligned rows and read back.
+//!   barycentrics per pixel; (4) a compute pass (`compact.wgsl`) lists the
+//!   covered pixels and writes the background's zeros; (5) a compute pass
+//!   (`resolve.wgsl`), dispatched indirectly over that list, shades each
+//!   covered pixel once (deferred shading) into an `Rgba32Float` storage
+//!   texture, which is copied to a staging buffer with 256-byte-aligned rows
+//!   and read back.
+//! - **Costs on llvmpipe** (`srtf bench render --profile`; BENCHMARKS.md
+//!   "Frame time"). The software driver runs a shader in 8-lane SIMD groups
+//!   and executes every side of a branch that is not uniform, every case of
+//!   a switch on a value read from a buffer, and keeps loops over such
+//!   counts rolled. Hence the compaction (an early return on background
+//!   pixels saved nothing: every pixel paid for the whole shading), and one
+//!   shading pipeline per material layout ([`GpuMaterial`] holds it): the
+//!   layout (grid, terms, formats) enters `resolve.wgsl` as override
+//!   constants, so that the decode is one case and the loops unroll.
 //! - **Why storage buffers, not textures.** Every lookup of the SRTF is an
 //!   explicit bilinear blend over the hemisphere grid's samples (the
 //!   hemisphere map is not a texture's bilinear filter), so no fetch needs
@@ -128,6 +139,8 @@ fn format_code(f: Format) -> u32 {
 #[derive(Debug)]
 pub struct GpuMaterial {
     bind_group: wgpu::BindGroup,
+    /// The shading pipeline specialised for this material's layout.
+    resolve: wgpu::ComputePipeline,
     texels: [usize; 2],
     /// Bytes uploaded: packed arrays, per-layer scales and offsets, view groups.
     pub bytes: u64,
@@ -195,6 +208,8 @@ struct Targets {
     bary: wgpu::Texture,
     depth: wgpu::Texture,
     output: wgpu::Texture,
+    /// The covered pixels (`CoveredList` in `shared/render.wgsl`).
+    covered: wgpu::Buffer,
     readback: Readback,
     triangle_readback: wgpu::Buffer,
 }
@@ -241,16 +256,49 @@ pub struct Skip {
     pub shadow_pass: bool,
     /// The visibility draw (its clears stay).
     pub visibility_draw: bool,
+    /// The compaction pass that lists the covered pixels.
+    pub compact: bool,
     /// The shading (resolve) dispatch.
     pub resolve: bool,
 }
 
-/// The pipelines, built once per device; frames of any size and object.
+/// What a shading pipeline is specialised for: `resolve.wgsl`'s override
+/// constants, in the order of [`LAYOUT_CONSTANTS`].
+type MaterialLayout = [u32; 15];
+
+/// The names of `resolve.wgsl`'s material-layout override constants.
+const LAYOUT_CONSTANTS: [&str; 15] = [
+    "TEXELS_X",
+    "TEXELS_Y",
+    "VIEW_N",
+    "LIGHT_N",
+    "TERMS",
+    "MAP_CHANNELS",
+    "WEIGHT_CHANNELS",
+    "SH_COEFFS",
+    "FMT_MAPS",
+    "FMT_WEIGHTS",
+    "FMT_SH",
+    "FMT_CORE",
+    "MAP_SCALARS",
+    "WEIGHT_SCALARS",
+    "SH_SCALARS",
+];
+
+/// The pipelines, built once per device (the shading pass once per material
+/// layout); frames of any size and object.
 pub struct Renderer {
     raster: wgpu::RenderPipeline,
     shadow: wgpu::RenderPipeline,
     vertex: wgpu::ComputePipeline,
-    resolve: wgpu::ComputePipeline,
+    compact: wgpu::ComputePipeline,
+    compact_layout: wgpu::BindGroupLayout,
+    resolve_module: wgpu::ShaderModule,
+    resolve_pipeline_layout: wgpu::PipelineLayout,
+    interpolation: Interpolation,
+    /// Shading pipelines by material layout (the override constants of
+    /// `resolve.wgsl`), built when a material of a new layout is uploaded.
+    resolve_pipelines: Mutex<Vec<(MaterialLayout, wgpu::ComputePipeline)>>,
     raster_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     vertex_layout: wgpu::BindGroupLayout,
@@ -359,6 +407,25 @@ impl Renderer {
                     },
                     count: None,
                 },
+                storage(8, S::COMPUTE, true),
+            ],
+        );
+        let compact_layout = layout(
+            "srtf compaction",
+            &[
+                storage(0, S::COMPUTE, true),
+                texture(1, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
+                storage(2, S::COMPUTE, false),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 3,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: wgpu::TextureFormat::Rgba32Float,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                    },
+                    count: None,
+                },
             ],
         );
         let material_layout = layout(
@@ -430,8 +497,6 @@ impl Renderer {
             multiview_mask: None,
             cache: None,
         });
-        let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
-        let constants = [("VIEW_TAPS", taps(interpolation.views)), ("LIGHT_TAPS", taps(interpolation.lights))];
         let compute = |file: &str,
                        label: &str,
                        groups: &[&wgpu::BindGroupLayout],
@@ -448,12 +513,19 @@ impl Renderer {
             }))
         };
         let vertex = compute("render/vertex.wgsl", "srtf vertex pass", &[&vertex_layout], &[])?;
-        let resolve = compute("render/resolve.wgsl", "srtf resolve", &[&resolve_layout, &material_layout], &constants)?;
+        let compact = compute("render/compact.wgsl", "srtf compaction", &[&compact_layout], &[])?;
+        let resolve_module = shaders::module(device, "render/resolve.wgsl")?;
+        let resolve_pipeline_layout = pipeline_layout("srtf resolve", &[&resolve_layout, &material_layout]);
         Ok(Renderer {
             raster,
             shadow,
             vertex,
-            resolve,
+            compact,
+            compact_layout,
+            resolve_module,
+            resolve_pipeline_layout,
+            interpolation,
+            resolve_pipelines: Mutex::new(Vec::new()),
             raster_layout,
             shadow_layout,
             vertex_layout,
@@ -462,6 +534,29 @@ impl Renderer {
             targets: Mutex::new(None),
             shadow_maps: Mutex::new(None),
         })
+    }
+
+    /// The shading pipeline for materials of `layout` (built on first use;
+    /// a compile on llvmpipe takes about a second).
+    fn resolve_pipeline(&self, device: &wgpu::Device, layout: MaterialLayout) -> wgpu::ComputePipeline {
+        let mut cache = self.resolve_pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = cache.iter().find(|(l, _)| *l == layout) {
+            return p.clone();
+        }
+        let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
+        let mut constants: Vec<(&str, f64)> =
+            vec![("VIEW_TAPS", taps(self.interpolation.views)), ("LIGHT_TAPS", taps(self.interpolation.lights))];
+        constants.extend(LAYOUT_CONSTANTS.iter().zip(layout).map(|(&n, v)| (n, f64::from(v))));
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("srtf resolve"),
+            layout: Some(&self.resolve_pipeline_layout),
+            module: &self.resolve_module,
+            entry_point: Some("cs_main"),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() },
+            cache: None,
+        });
+        cache.push((layout, pipeline.clone()));
+        pipeline
     }
 
     /// Uploads a compressed material; it stays resident while the handle lives.
@@ -516,6 +611,24 @@ impl Renderer {
             misc: [0, 0, 0, 0],
             tile: [m.tile_mm[0] as f32, m.tile_mm[1] as f32, 0.0, 0.0],
         };
+        let layout: MaterialLayout = [
+            uniform.grid[0],
+            uniform.grid[1],
+            uniform.grid[2],
+            uniform.grid[3],
+            uniform.terms[0],
+            uniform.terms[1],
+            uniform.terms[2],
+            uniform.terms[3],
+            uniform.formats[0],
+            uniform.formats[1],
+            uniform.formats[2],
+            uniform.formats[3],
+            uniform.scalars[0],
+            uniform.scalars[1],
+            uniform.scalars[2],
+        ];
+        let resolve = self.resolve_pipeline(device, layout);
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf material"),
             contents: bytemuck::bytes_of(&uniform),
@@ -545,7 +658,7 @@ impl Renderer {
         buffers.push(ubuf);
         buffers.push(meta_buf);
         buffers.push(params_buf);
-        Ok(GpuMaterial { bind_group, texels: m.texels, bytes, _buffers: buffers })
+        Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, _buffers: buffers })
     }
 
     /// Uploads an object; it stays resident while the handle lives.
@@ -655,7 +768,13 @@ impl Renderer {
             usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
             mapped_at_creation: false,
         });
-        *guard = Some(Targets { width, height, triangle, bary, depth, output, readback, triangle_readback });
+        let covered = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("srtf covered pixels"),
+            size: 16 + 4 * u64::from(width) * u64::from(height),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        *guard = Some(Targets { width, height, triangle, bary, depth, output, covered, readback, triangle_readback });
         Ok(guard)
     }
 
@@ -907,15 +1026,36 @@ impl Renderer {
                 pass.draw(0..draw, 0..1);
             }
         }
-        // (4) shading.
+        // (4) the covered pixels, and the background's zeros.
+        let tri_view = targets.triangle.create_view(&Default::default());
+        let out_view = targets.output.create_view(&Default::default());
+        ctx.queue.write_buffer(&targets.covered, 0, bytemuck::cast_slice(&[0u32, 1, 1, 0]));
+        if !skip.compact {
+            let compact_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("srtf compaction"),
+                layout: &self.compact_layout,
+                entries: &entries(&[
+                    frame_buf.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&tri_view),
+                    targets.covered.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&out_view),
+                ]),
+            });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("srtf compaction"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.compact);
+            pass.set_bind_group(0, &compact_bg, &[]);
+            pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
+        }
+        // (5) shading, one invocation per covered pixel.
         if !skip.resolve {
-            let tri_view = targets.triangle.create_view(&Default::default());
             let bary_view = targets.bary.create_view(&Default::default());
             let shadow_view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2Array),
                 ..Default::default()
             });
-            let out_view = targets.output.create_view(&Default::default());
             let resolve_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("srtf resolve"),
                 layout: &self.resolve_layout,
@@ -928,16 +1068,17 @@ impl Renderer {
                     wgpu::BindingResource::TextureView(&bary_view),
                     wgpu::BindingResource::TextureView(&shadow_view),
                     wgpu::BindingResource::TextureView(&out_view),
+                    targets.covered.as_entire_binding(),
                 ]),
             });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("srtf resolve"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&self.resolve);
+            pass.set_pipeline(&material.resolve);
             pass.set_bind_group(0, &resolve_bg, &[]);
             pass.set_bind_group(1, &material.bind_group, &[]);
-            pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
+            pass.dispatch_workgroups_indirect(&targets.covered, 0);
         }
         targets.readback.encode_copy(&mut encoder, &targets.output)?;
         let tri_row = padded_bytes_per_row(w, 4);
