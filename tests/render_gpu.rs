@@ -13,7 +13,7 @@
 use std::sync::OnceLock;
 
 use glam::DVec3;
-use srtf::compress::{Compressed, Format, Options, Quant, compress};
+use srtf::compress::{Channels, Compressed, Format, Options, Quant, Rank, compress};
 use srtf::envmap::{EnvSettings, EnvSh, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::Image;
@@ -143,6 +143,40 @@ fn local_mode_matches_the_cpu_in_every_format() {
         params.lights.push(DirectionalLight { direction: DVec3::new(-0.8, 0.3, -0.2), irradiance: [0.2, 0.3, 0.5] });
         let c = compare(&gpu, compressed(quant), params);
         check(&format!("local {quant:?}"), &c);
+    }
+}
+
+/// The shading pipeline is specialised per material layout (its loops
+/// unroll over the layout's counts, four terms at a time): every colour
+/// layout, a term count that is not a multiple of four, shared view blocks
+/// (one that does not divide the grid) and fewer SH bands must match too.
+#[test]
+fn every_material_layout_matches_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    for (channels, k, view_block, bands) in [
+        (Channels::Joint, 4, 1, 4),
+        (Channels::PerChannel, 5, 1, 3),
+        (Channels::Stacked, 6, 2, 2),
+        (Channels::Stacked, 8, 3, 4),
+    ] {
+        let opts = Options {
+            rank: Rank::Fixed(k),
+            channels,
+            view_block,
+            bands,
+            quant: Quant::Auto { tolerance: 0.005 },
+            ..Options::default()
+        };
+        let name = format!("{channels:?}, k {k}, view block {view_block}, {bands} bands");
+        let mut params = FrameParams::local(camera(), 160, 120, sun());
+        params.shadows = false;
+        let c = compare(&gpu, compress(tables(), None, &opts).unwrap(), params.clone());
+        check(&format!("local, {name}"), &c);
+        params.mode = Mode::Environment;
+        params.lights.clear();
+        params.environment = Some(environment());
+        let c = compare(&gpu, compress(tables(), None, &opts).unwrap(), params);
+        check(&format!("environment, {name}"), &c);
     }
 }
 

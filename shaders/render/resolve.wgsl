@@ -25,10 +25,8 @@
 // The packed codes of the four arrays (maps, weights, shell SH, core), one
 // after the other from the words `material.code_base`.
 @group(1) @binding(1) var<storage, read> codes: array<u32>;
-// The view-group table.
-@group(1) @binding(2) var<storage, read> ptable: array<u32>;
 // Per RGBA layer of each array, its four maps' scales then their offsets.
-@group(1) @binding(3) var<storage, read> layer_params: array<vec4<f32>>;
+@group(1) @binding(2) var<storage, read> layer_params: array<vec4<f32>>;
 
 // Taps of the bilinear lookups between sampled directions: 4 (bilinear,
 // the formulas of `srtf::compress::eval`) or 1 (the sample of largest
@@ -62,6 +60,21 @@ override FMT_CORE: u32 = 0u;
 override MAP_SCALARS: u32 = 1u;
 override WEIGHT_SCALARS: u32 = 1u;
 override SH_SCALARS: u32 = 1u;
+// Word offsets of the four arrays' codes in `codes` (`Material::code_base`),
+// and the first entries of their scales and offsets in `layer_params`
+// (`Material::params`): constants too, since every storage-buffer load,
+// even of one value for all lanes, is a per-lane loop on llvmpipe.
+override CODE_BASE_MAPS: u32 = 0u;
+override CODE_BASE_WEIGHTS: u32 = 0u;
+override CODE_BASE_SH: u32 = 0u;
+override CODE_BASE_CORE: u32 = 0u;
+override PARAMS_MAPS: u32 = 0u;
+override PARAMS_WEIGHTS: u32 = 0u;
+override PARAMS_SH: u32 = 0u;
+override PARAMS_CORE: u32 = 0u;
+// Side of the view blocks that share one set of maps
+// (`srtf::compress::local::view_groups`).
+override VIEW_BLOCK: u32 = 1u;
 
 fn nearest(l: Lookup) -> Lookup {
     var best = 0u;
@@ -82,27 +95,31 @@ const MAX_SCALARS: u32 = 96u;
 // of its format.
 fn fetch(a: u32, t: u32) -> vec4<f32> {
     var f = FMT_MAPS;
+    var base = CODE_BASE_MAPS;
     if a == 1u {
         f = FMT_WEIGHTS;
+        base = CODE_BASE_WEIGHTS;
     } else if a == 2u {
         f = FMT_SH;
+        base = CODE_BASE_SH;
     } else if a == 3u {
         f = FMT_CORE;
+        base = CODE_BASE_CORE;
     }
     switch f {
         case 0u: {
-            return unpack4x8unorm(codes[material.code_base[a] + t]);
+            return unpack4x8unorm(codes[base + t]);
         }
         case 1u: {
-            let b = material.code_base[a] + 2u * t;
+            let b = base + 2u * t;
             return vec4<f32>(unpack2x16unorm(codes[b]), unpack2x16unorm(codes[b + 1u]));
         }
         case 2u: {
-            let b = material.code_base[a] + 2u * t;
+            let b = base + 2u * t;
             return vec4<f32>(unpack2x16float(codes[b]), unpack2x16float(codes[b + 1u]));
         }
         default: {
-            let b = material.code_base[a] + 4u * t;
+            let b = base + 4u * t;
             return bitcast<vec4<f32>>(vec4<u32>(codes[b], codes[b + 1u], codes[b + 2u], codes[b + 3u]));
         }
     }
@@ -122,64 +139,103 @@ fn offsets(base: u32, layer: u32) -> vec4<f32> {
 fn core_at(texel: u32, v: u32) -> vec3<f32> {
     let nt = TEXELS_X * TEXELS_Y;
     let code = fetch(3u, v * nt + texel);
-    return (offsets(material.params.w, v) + scales(material.params.w, v) * code).xyz;
+    return (offsets(PARAMS_CORE, v) + scales(PARAMS_CORE, v) * code).xyz;
+}
+
+// Four terms of one side of a product (weights or maps) from its RGBA
+// layers: column j is term j's RGB. A three-channel side packs four terms
+// in three layers (scalar 3 j + c), a one-channel side in one layer (its
+// value serves the three channels). Lanes beyond a unit's scalars are zero
+// (zero codes, zero scale and offset), so a partial block adds nothing.
+fn terms4(l0: vec4<f32>, l1: vec4<f32>, l2: vec4<f32>, channels: u32) -> mat4x3<f32> {
+    if channels == 3u {
+        return mat4x3<f32>(l0.xyz, vec3<f32>(l0.w, l1.xy), vec3<f32>(l1.zw, l2.x), l2.yzw);
+    }
+    return mat4x3<f32>(vec3<f32>(l0.x), vec3<f32>(l0.y), vec3<f32>(l0.z), vec3<f32>(l0.w));
+}
+
+// sum_j a_j * b_j (RGB) over the four terms.
+fn dot_terms(a: mat4x3<f32>, b: mat4x3<f32>) -> vec3<f32> {
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
+}
+
+// RGBA layer q of view v's weights, interpolated between the light samples
+// of `ls`, then each map's scale and offset (affine per map, so the
+// bilinear sum commutes with it; `wsum` is the lookup's total weight).
+// Zero beyond the unit's layers.
+fn weight_layer(v: u32, q: u32, ls: Lookup, wsum: f32) -> vec4<f32> {
+    let wl = (WEIGHT_SCALARS + 3u) / 4u;
+    if q >= wl {
+        return vec4<f32>(0.0);
+    }
+    let layer = (v * wl + q) * LIGHT_N * LIGHT_N;
+    var acc = ls.weights.x * fetch(1u, layer + ls.samples.x);
+    if LIGHT_TAPS == 4u {
+        acc += ls.weights.y * fetch(1u, layer + ls.samples.y) + ls.weights.z * fetch(1u, layer + ls.samples.z)
+            + ls.weights.w * fetch(1u, layer + ls.samples.w);
+    }
+    return offsets(PARAMS_WEIGHTS, v * wl + q) * wsum + scales(PARAMS_WEIGHTS, v * wl + q) * acc;
+}
+
+// RGBA layer q of group g's maps at `texel`; zero beyond the unit's layers.
+fn map_layer(g: u32, q: u32, texel: u32) -> vec4<f32> {
+    let ml = (MAP_SCALARS + 3u) / 4u;
+    if q >= ml {
+        return vec4<f32>(0.0);
+    }
+    let code = fetch(0u, (g * ml + q) * TEXELS_X * TEXELS_Y + texel);
+    return offsets(PARAMS_MAPS, g * ml + q) + scales(PARAMS_MAPS, g * ml + q) * code;
 }
 
 // The local shell term at view sample v for the light lookup `ls`:
-// sum_l a_l sum_j W[v][j][l] E[g(v)][j][t], RGB.
+// sum_l a_l sum_j W[v][j][l] E[g(v)][j][t], RGB, four terms at a time
+// (no per-pixel arrays: llvmpipe keeps those in memory and indexes them
+// lane by lane).
 fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
-    let k = TERMS;
-    let mc = MAP_CHANNELS;
-    let wc = WEIGHT_CHANNELS;
-    let nt = TEXELS_X * TEXELS_Y;
-    let nl = LIGHT_N * LIGHT_N;
-    // Weights: light-interpolated codes, then each map's scale and offset
-    // (affine per map, so the bilinear sum commutes with it).
-    var w: array<f32, 96>;
-    let ws = WEIGHT_SCALARS;
-    let wl = (ws + 3u) / 4u;
     let wsum = ls.weights.x + ls.weights.y + ls.weights.z + ls.weights.w;
-    for (var q = 0u; q < wl; q++) {
-        let layer = (v * wl + q) * nl;
-        var acc = vec4<f32>(0.0);
-        for (var c = 0u; c < 4u; c++) {
-            let a = ls.weights[c];
-            if a != 0.0 {
-                acc += a * fetch(1u, layer + ls.samples[c]);
-            }
-        }
-        let w4 = offsets(material.params.y, v * wl + q) * wsum + scales(material.params.y, v * wl + q) * acc;
-        for (var lane = 0u; lane < 4u; lane++) {
-            let s = q * 4u + lane;
-            if s < ws {
-                w[s] = w4[lane];
-            }
-        }
-    }
-    // Maps of the view's group.
-    var e: array<f32, 96>;
-    let g = ptable[material.misc.x + v];
-    let ms = MAP_SCALARS;
-    let ml = (ms + 3u) / 4u;
-    for (var q = 0u; q < ml; q++) {
-        let code = fetch(0u, (g * ml + q) * nt + texel);
-        let e4 = offsets(material.params.x, g * ml + q) + scales(material.params.x, g * ml + q) * code;
-        for (var lane = 0u; lane < 4u; lane++) {
-            let s = q * 4u + lane;
-            if s < ms {
-                e[s] = e4[lane];
-            }
-        }
-    }
+    let per_side = (VIEW_N + VIEW_BLOCK - 1u) / VIEW_BLOCK;
+    let g = (v / VIEW_N / VIEW_BLOCK) * per_side + (v % VIEW_N) / VIEW_BLOCK;
     var out = vec3<f32>(0.0);
-    for (var j = 0u; j < k; j++) {
-        for (var c = 0u; c < 3u; c++) {
-            let wi = j * wc + select(0u, c, wc == 3u);
-            let ei = j * mc + select(0u, c, mc == 3u);
-            out[c] += w[wi] * e[ei];
+    for (var p = 0u; p < (TERMS + 3u) / 4u; p++) {
+        let wq = p * WEIGHT_CHANNELS;
+        let w0 = weight_layer(v, wq, ls, wsum);
+        var w1 = vec4<f32>(0.0);
+        var w2 = vec4<f32>(0.0);
+        if WEIGHT_CHANNELS == 3u {
+            w1 = weight_layer(v, wq + 1u, ls, wsum);
+            w2 = weight_layer(v, wq + 2u, ls, wsum);
         }
+        let mq = p * MAP_CHANNELS;
+        let e0 = map_layer(g, mq, texel);
+        var e1 = vec4<f32>(0.0);
+        var e2 = vec4<f32>(0.0);
+        if MAP_CHANNELS == 3u {
+            e1 = map_layer(g, mq + 1u, texel);
+            e2 = map_layer(g, mq + 2u, texel);
+        }
+        out += dot_terms(terms4(w0, w1, w2, WEIGHT_CHANNELS), terms4(e0, e1, e2, MAP_CHANNELS));
     }
     return out;
+}
+
+// RGBA layer q of view v's shell SH coefficients at `texel`; zero beyond
+// the unit's layers.
+fn sh_layer(v: u32, q: u32, texel: u32) -> vec4<f32> {
+    let sl = (SH_SCALARS + 3u) / 4u;
+    if q >= sl {
+        return vec4<f32>(0.0);
+    }
+    let code = fetch(2u, (v * sl + q) * TEXELS_X * TEXELS_Y + texel);
+    return offsets(PARAMS_SH, v * sl + q) + scales(PARAMS_SH, v * sl + q) * code;
+}
+
+// Coefficient i of the local light vector M_T L at the pixel (the three
+// vertices' values blended barycentrically); zero from `n` on.
+fn light_coeff(i: u32, n: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: u32) -> vec3<f32> {
+    if i >= n {
+        return vec3<f32>(0.0);
+    }
+    return shading[i0 * stride + i].xyz * b.x + shading[i1 * stride + i].xyz * b.y + shading[i2 * stride + i].xyz * b.z;
 }
 
 // Whether light `l` reaches the world point `p` (normal offset along the
@@ -247,11 +303,12 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         views = nearest(views);
     }
     let stride = frame.flags.z;
+    // Every tap is evaluated, zero weights too (their terms are exactly
+    // zero): llvmpipe would run a per-lane branch's body anyway. The nearest
+    // variants' single tap is the first.
     var fcore = vec3<f32>(0.0);
-    for (var c = 0u; c < 4u; c++) {
-        if views.weights[c] != 0.0 {
-            fcore += views.weights[c] * core_at(texel, views.samples[c]);
-        }
+    for (var c = 0u; c < VIEW_TAPS; c++) {
+        fcore += views.weights[c] * core_at(texel, views.samples[c]);
     }
 
     var rad = vec3<f32>(0.0);
@@ -265,10 +322,8 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 if LIGHT_TAPS == 1u {
                     ls = nearest(ls);
                 }
-                for (var c = 0u; c < 4u; c++) {
-                    if views.weights[c] != 0.0 {
-                        r += views.weights[c] * shell_local_at(texel, views.samples[c], ls);
-                    }
+                for (var c = 0u; c < VIEW_TAPS; c++) {
+                    r += views.weights[c] * shell_local_at(texel, views.samples[c], ls);
                 }
             }
             let lc = shading[i0 * stride + l].xyz * b.x + shading[i1 * stride + l].xyz * b.y
@@ -277,33 +332,24 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             rad += r * light.irradiance.xyz;
         }
     } else {
+        // Four SH coefficients at a time: their local light vectors (M_T L,
+        // interpolated; zero beyond the coefficients both sides have), then
+        // each view tap's shell coefficients.
         let rows = frame.counts.z;
         let nb = min(SH_COEFFS, rows);
-        let nt = TEXELS_X * TEXELS_Y;
-        let ss = SH_SCALARS;
-        let sl = (ss + 3u) / 4u;
-        for (var c = 0u; c < 4u; c++) {
-            let bv = views.weights[c];
-            if bv == 0.0 {
-                continue;
+        for (var blk = 0u; blk < (SH_COEFFS + 3u) / 4u; blk++) {
+            let light = mat4x3<f32>(
+                light_coeff(4u * blk, nb, i0, i1, i2, b, stride),
+                light_coeff(4u * blk + 1u, nb, i0, i1, i2, b, stride),
+                light_coeff(4u * blk + 2u, nb, i0, i1, i2, b, stride),
+                light_coeff(4u * blk + 3u, nb, i0, i1, i2, b, stride),
+            );
+            for (var c = 0u; c < VIEW_TAPS; c++) {
+                let v = views.samples[c];
+                let q = 3u * blk;
+                let coeffs = terms4(sh_layer(v, q, texel), sh_layer(v, q + 1u, texel), sh_layer(v, q + 2u, texel), 3u);
+                rad += views.weights[c] * dot_terms(coeffs, light);
             }
-            let v = views.samples[c];
-            var acc = vec3<f32>(0.0);
-            for (var q = 0u; q < sl; q++) {
-                let code = fetch(2u, (v * sl + q) * nt + texel);
-                let val = offsets(material.params.z, v * sl + q) + scales(material.params.z, v * sl + q) * code;
-                for (var lane = 0u; lane < 4u; lane++) {
-                    let s = q * 4u + lane;
-                    let i = s / 3u;
-                    if s < ss && i < nb {
-                        let ch = s % 3u;
-                        let li = shading[i0 * stride + i][ch] * b.x + shading[i1 * stride + i][ch] * b.y
-                            + shading[i2 * stride + i][ch] * b.z;
-                        acc[ch] += val[lane] * li;
-                    }
-                }
-            }
-            rad += bv * acc;
         }
         let lc = shading[i0 * stride + rows].xyz * b.x + shading[i1 * stride + rows].xyz * b.y
             + shading[i2 * stride + rows].xyz * b.z;

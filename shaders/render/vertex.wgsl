@@ -16,8 +16,13 @@
 // Per vertex, a `t x t` matrix (row: local, column: object frame), t^2 floats.
 @group(0) @binding(2) var<storage, read> transfer: array<f32>;
 // Local mode: per light `counts.x` SH values (x lane). Environment: the
-// object-frame SH light vector, RGB per coefficient.
-@group(0) @binding(3) var<storage, read> lighting: array<vec4<f32>>;
+// object-frame SH light vector, RGB per coefficient. A uniform buffer: on
+// llvmpipe a storage-buffer load is a loop over the lanes even when they all
+// read one value (these loads were half the pass), a uniform load of one
+// value is a single load. (No count that steers a loop lives here: llvmpipe
+// compiles a variant of the shader per value of such a uniform.)
+const LIGHTING_ENTRIES: u32 = 256u;
+@group(0) @binding(3) var<uniform> lighting: array<vec4<f32>, LIGHTING_ENTRIES>;
 @group(0) @binding(4) var<storage, read_write> shading: array<vec4<f32>>;
 // x: transfer side t (coefficients per row).
 @group(0) @binding(5) var<storage, read> transfer_dims: vec4<u32>;

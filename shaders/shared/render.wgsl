@@ -78,7 +78,7 @@ struct Material {
     params: vec4<u32>,
     // Scalars per unit of maps, weights, shell SH, core.
     scalars: vec4<u32>,
-    // x: offset of the view-group table in `ptable`.
+    // Unused.
     misc: vec4<u32>,
     // x, y: tile size, mm.
     tile: vec4<f32>,

@@ -142,7 +142,7 @@ pub struct GpuMaterial {
     /// The shading pipeline specialised for this material's layout.
     resolve: wgpu::ComputePipeline,
     texels: [usize; 2],
-    /// Bytes uploaded: packed arrays, per-layer scales and offsets, view groups.
+    /// Bytes uploaded: packed arrays, per-layer scales and offsets.
     pub bytes: u64,
     _buffers: Vec<wgpu::Buffer>,
 }
@@ -264,10 +264,10 @@ pub struct Skip {
 
 /// What a shading pipeline is specialised for: `resolve.wgsl`'s override
 /// constants, in the order of [`LAYOUT_CONSTANTS`].
-type MaterialLayout = [u32; 15];
+type MaterialLayout = [u32; 24];
 
 /// The names of `resolve.wgsl`'s material-layout override constants.
-const LAYOUT_CONSTANTS: [&str; 15] = [
+const LAYOUT_CONSTANTS: [&str; 24] = [
     "TEXELS_X",
     "TEXELS_Y",
     "VIEW_N",
@@ -283,6 +283,15 @@ const LAYOUT_CONSTANTS: [&str; 15] = [
     "MAP_SCALARS",
     "WEIGHT_SCALARS",
     "SH_SCALARS",
+    "CODE_BASE_MAPS",
+    "CODE_BASE_WEIGHTS",
+    "CODE_BASE_SH",
+    "CODE_BASE_CORE",
+    "PARAMS_MAPS",
+    "PARAMS_WEIGHTS",
+    "PARAMS_SH",
+    "PARAMS_CORE",
+    "VIEW_BLOCK",
 ];
 
 /// The pipelines, built once per device (the shading pass once per material
@@ -355,6 +364,10 @@ fn storage_buffer(device: &wgpu::Device, label: &str, bytes: &[u8], extra: wgpu:
     })
 }
 
+/// Entries of the vertex pass's lighting uniform (`LIGHTING_ENTRIES` in
+/// `vertex.wgsl`): [`MAX_LIGHTS`] lights of at most 8 SH bands.
+const LIGHTING_ENTRIES: usize = MAX_LIGHTS * 64;
+
 const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
@@ -382,7 +395,16 @@ impl Renderer {
                 storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
-                storage(3, S::COMPUTE, true),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 3,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
                 storage(4, S::COMPUTE, false),
                 storage(5, S::COMPUTE, true),
             ],
@@ -430,12 +452,7 @@ impl Renderer {
         );
         let material_layout = layout(
             "srtf material",
-            &[
-                storage(0, S::COMPUTE, true),
-                storage(1, S::COMPUTE, true),
-                storage(2, S::COMPUTE, true),
-                storage(3, S::COMPUTE, true),
-            ],
+            &[storage(0, S::COMPUTE, true), storage(1, S::COMPUTE, true), storage(2, S::COMPUTE, true)],
         );
         let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
             let groups: Vec<Option<&wgpu::BindGroupLayout>> = groups.iter().map(|g| Some(*g)).collect();
@@ -574,7 +591,7 @@ impl Renderer {
         }
         // Per RGBA layer of each array: its four maps' scales, then their
         // offsets (the same numbers as the asset's (scale, offset) pairs,
-        // arranged so that one load serves a layer); then the view groups.
+        // arranged so that one load serves a layer).
         let arrays = [&m.maps, &m.weights, &m.sh, &m.core];
         let mut layer_params: Vec<[f32; 4]> = Vec::new();
         let mut param_base = [0u32; 4];
@@ -592,7 +609,6 @@ impl Renderer {
                 }
             }
         }
-        let groups: Vec<u32> = (0..m.view_n * m.view_n).map(|v| m.group_of(v) as u32).collect();
         // The four arrays' codes in one buffer (each a whole number of words).
         let mut codes: Vec<u8> = Vec::new();
         let mut code_base = [0u32; 4];
@@ -627,6 +643,15 @@ impl Renderer {
             uniform.scalars[0],
             uniform.scalars[1],
             uniform.scalars[2],
+            code_base[0],
+            code_base[1],
+            code_base[2],
+            code_base[3],
+            param_base[0],
+            param_base[1],
+            param_base[2],
+            param_base[3],
+            m.view_block.clamp(1, m.view_n.max(1)) as u32,
         ];
         let resolve = self.resolve_pipeline(device, layout);
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -637,7 +662,6 @@ impl Renderer {
         let none = wgpu::BufferUsages::empty();
 
         let codes_buf = storage_buffer(device, "material codes", &codes, none);
-        let meta_buf = storage_buffer(device, "material view groups", bytemuck::cast_slice(&groups), none);
         let params_buf = storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none);
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf material"),
@@ -645,19 +669,15 @@ impl Renderer {
             entries: &entries(&[
                 ubuf.as_entire_binding(),
                 codes_buf.as_entire_binding(),
-                meta_buf.as_entire_binding(),
                 params_buf.as_entire_binding(),
             ]),
         });
         // What the GPU holds: the packed codes, the per-layer scales and
         // offsets (the asset's 8 bytes per map, padded to whole layers: the
-        // core's 3 maps take a 4-lane layer) and the view-group table.
-        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>()
-            + (layer_params.len() * 16 + groups.len() * 4) as u64;
-        let mut buffers = vec![codes_buf];
-        buffers.push(ubuf);
-        buffers.push(meta_buf);
-        buffers.push(params_buf);
+        // core's 3 maps take a 4-lane layer). A view's group is computed
+        // from the view block (`VIEW_BLOCK`).
+        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>() + (layer_params.len() * 16) as u64;
+        let buffers = vec![codes_buf, ubuf, params_buf];
         Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, _buffers: buffers })
     }
 
@@ -906,8 +926,16 @@ impl Renderer {
             contents: bytemuck::bytes_of(&frame),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let lighting_buf =
-            storage_buffer(device, "srtf lighting", bytemuck::cast_slice(&lighting), wgpu::BufferUsages::empty());
+        // A uniform buffer of fixed size (`vertex.wgsl`); the counts above
+        // never index past it (at most 8 bands, so 64 coefficients per light).
+        let n = lighting.len().min(LIGHTING_ENTRIES);
+        lighting.truncate(n);
+        lighting.resize(LIGHTING_ENTRIES, [0.0; 4]);
+        let lighting_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf lighting"),
+            contents: bytemuck::cast_slice(&lighting),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
         let targets_guard = self.targets(device, w, h)?;
         let targets = targets_guard.as_ref().expect("just created");
         let layers = if shadows { params.lights.len() as u32 } else { 1 };
