@@ -149,7 +149,8 @@ fn local_mode_matches_the_cpu_in_every_format() {
 /// The shading pipeline is specialised per material layout (its loops
 /// unroll over the layout's counts, four terms at a time): every colour
 /// layout, a term count that is not a multiple of four, shared view blocks
-/// (one that does not divide the grid) and fewer SH bands must match too.
+/// (one that does not divide the grid), fewer SH bands and parameters past
+/// the uniform buffer's size must match too.
 #[test]
 fn every_material_layout_matches_the_cpu() {
     let Some(gpu) = gpu() else { return };
@@ -158,6 +159,9 @@ fn every_material_layout_matches_the_cpu() {
         (Channels::PerChannel, 5, 1, 3),
         (Channels::Stacked, 6, 2, 2),
         (Channels::Stacked, 8, 3, 4),
+        // 7808 parameter layers: too many for the uniform buffer, so the
+        // shader reads them from a storage buffer.
+        (Channels::PerChannel, 32, 1, 4),
     ] {
         let opts = Options {
             rank: Rank::Fixed(k),

@@ -25,8 +25,14 @@
 // The packed codes of the four arrays (maps, weights, shell SH, core), one
 // after the other from the words `material.code_base`.
 @group(1) @binding(1) var<storage, read> codes: array<u32>;
-// Per RGBA layer of each array, its four maps' scales then their offsets.
-@group(1) @binding(2) var<storage, read> layer_params: array<vec4<f32>>;
+// Per RGBA layer of each array, its four maps' scales then their offsets:
+// in a uniform buffer when they fit (`PARAMS_UNIFORM`; on llvmpipe a
+// uniform load is a plain gather, a storage-buffer load a per-lane loop
+// with a bounds check), else in a storage buffer. The other binding holds
+// a placeholder.
+const PARAMS_UNIFORM_ENTRIES: u32 = 4096u;
+@group(1) @binding(2) var<uniform> layer_params_u: array<vec4<f32>, PARAMS_UNIFORM_ENTRIES>;
+@group(1) @binding(3) var<storage, read> layer_params_s: array<vec4<f32>>;
 
 // Taps of the bilinear lookups between sampled directions: 4 (bilinear,
 // the formulas of `srtf::compress::eval`) or 1 (the sample of largest
@@ -75,6 +81,8 @@ override PARAMS_CORE: u32 = 0u;
 // Side of the view blocks that share one set of maps
 // (`srtf::compress::local::view_groups`).
 override VIEW_BLOCK: u32 = 1u;
+// Whether the scales and offsets are in `layer_params_u`.
+override PARAMS_UNIFORM: bool = false;
 
 fn nearest(l: Lookup) -> Lookup {
     var best = 0u;
@@ -127,12 +135,19 @@ fn fetch(a: u32, t: u32) -> vec4<f32> {
 
 // Scales and offsets of the four maps in RGBA layer `layer` of the array
 // whose entries start at `base` (in `layer_params`).
+fn layer_param(i: u32) -> vec4<f32> {
+    if PARAMS_UNIFORM {
+        return layer_params_u[i];
+    }
+    return layer_params_s[i];
+}
+
 fn scales(base: u32, layer: u32) -> vec4<f32> {
-    return layer_params[base + 2u * layer];
+    return layer_param(base + 2u * layer);
 }
 
 fn offsets(base: u32, layer: u32) -> vec4<f32> {
-    return layer_params[base + 2u * layer + 1u];
+    return layer_param(base + 2u * layer + 1u);
 }
 
 // f_core(t, view sample v), RGB (one layer per view).

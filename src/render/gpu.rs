@@ -264,10 +264,10 @@ pub struct Skip {
 
 /// What a shading pipeline is specialised for: `resolve.wgsl`'s override
 /// constants, in the order of [`LAYOUT_CONSTANTS`].
-type MaterialLayout = [u32; 24];
+type MaterialLayout = [u32; 25];
 
 /// The names of `resolve.wgsl`'s material-layout override constants.
-const LAYOUT_CONSTANTS: [&str; 24] = [
+const LAYOUT_CONSTANTS: [&str; 25] = [
     "TEXELS_X",
     "TEXELS_Y",
     "VIEW_N",
@@ -292,7 +292,12 @@ const LAYOUT_CONSTANTS: [&str; 24] = [
     "PARAMS_SH",
     "PARAMS_CORE",
     "VIEW_BLOCK",
+    "PARAMS_UNIFORM",
 ];
+
+/// Entries (vec4) of the material's parameters a uniform buffer holds
+/// (`PARAMS_UNIFORM_ENTRIES` in `resolve.wgsl`: 64 KiB, wgpu's default limit).
+const PARAMS_UNIFORM_ENTRIES: usize = 4096;
 
 /// The pipelines, built once per device (the shading pass once per material
 /// layout); frames of any size and object.
@@ -452,7 +457,21 @@ impl Renderer {
         );
         let material_layout = layout(
             "srtf material",
-            &[storage(0, S::COMPUTE, true), storage(1, S::COMPUTE, true), storage(2, S::COMPUTE, true)],
+            &[
+                storage(0, S::COMPUTE, true),
+                storage(1, S::COMPUTE, true),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                storage(3, S::COMPUTE, true),
+            ],
         );
         let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
             let groups: Vec<Option<&wgpu::BindGroupLayout>> = groups.iter().map(|g| Some(*g)).collect();
@@ -652,6 +671,7 @@ impl Renderer {
             param_base[2],
             param_base[3],
             m.view_block.clamp(1, m.view_n.max(1)) as u32,
+            u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
         ];
         let resolve = self.resolve_pipeline(device, layout);
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -662,22 +682,50 @@ impl Renderer {
         let none = wgpu::BufferUsages::empty();
 
         let codes_buf = storage_buffer(device, "material codes", &codes, none);
-        let params_buf = storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none);
+        // The parameters in a uniform buffer of the fixed size the shader
+        // declares when they fit, else in a storage buffer; the other binding
+        // gets a placeholder.
+        let in_uniform = layer_params.len() <= PARAMS_UNIFORM_ENTRIES;
+        let params_buf = if in_uniform {
+            let mut padded = layer_params.clone();
+            padded.resize(PARAMS_UNIFORM_ENTRIES, [0.0; 4]);
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("material layer params"),
+                contents: bytemuck::cast_slice(&padded),
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+        } else {
+            storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none)
+        };
+        let placeholder = if in_uniform {
+            storage_buffer(device, "material params placeholder", &[], none)
+        } else {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("material params placeholder"),
+                size: (PARAMS_UNIFORM_ENTRIES * 16) as u64,
+                usage: wgpu::BufferUsages::UNIFORM,
+                mapped_at_creation: false,
+            })
+        };
+        let (uniform_params, storage_params) =
+            if in_uniform { (&params_buf, &placeholder) } else { (&placeholder, &params_buf) };
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf material"),
             layout: &self.material_layout,
             entries: &entries(&[
                 ubuf.as_entire_binding(),
                 codes_buf.as_entire_binding(),
-                params_buf.as_entire_binding(),
+                uniform_params.as_entire_binding(),
+                storage_params.as_entire_binding(),
             ]),
         });
         // What the GPU holds: the packed codes, the per-layer scales and
         // offsets (the asset's 8 bytes per map, padded to whole layers: the
-        // core's 3 maps take a 4-lane layer). A view's group is computed
-        // from the view block (`VIEW_BLOCK`).
-        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>() + (layer_params.len() * 16) as u64;
-        let buffers = vec![codes_buf, ubuf, params_buf];
+        // core's 3 maps take a 4-lane layer; a uniform buffer is padded to
+        // its fixed 64 KiB, and the placeholder counts too). A view's group
+        // is computed from the view block (`VIEW_BLOCK`).
+        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>() + params_buf.size() + placeholder.size();
+        let buffers = vec![codes_buf, ubuf, params_buf, placeholder];
         Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, _buffers: buffers })
     }
 
