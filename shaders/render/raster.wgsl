@@ -9,6 +9,11 @@
 @group(0) @binding(0) var<storage, read> frame: Frame;
 @group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
 @group(0) @binding(2) var<storage, read> indices: array<u32>;
+// The same frame as a uniform, for the camera and the lights: on llvmpipe
+// a uniform load is one load for all lanes, a storage load a loop over them.
+// (Nothing here steers control flow: llvmpipe compiles a variant of a
+// shader per value of a uniform that does.)
+@group(0) @binding(3) var<uniform> frame_u: Frame;
 
 struct VsOut {
     @builtin(position) clip: vec4<f32>,
@@ -21,7 +26,7 @@ fn vs_main(@builtin(vertex_index) vi: u32) -> VsOut {
     let corner = vi % 3u;
     let p = vertices[indices[vi]].position.xyz;
     var out: VsOut;
-    out.clip = camera_clip(frame.camera, p);
+    out.clip = camera_clip(frame_u.camera, p);
     out.triangle = vi / 3u + 1u;
     out.bary = vec2<f32>(select(0.0, 1.0, corner == 1u), select(0.0, 1.0, corner == 2u));
     return out;
@@ -45,10 +50,10 @@ fn fs_main(in: VsOut, @builtin(front_facing) front: bool) -> FsOut {
 struct ShadowPass {
     light: vec4<u32>,
 }
-@group(1) @binding(0) var<storage, read> shadow_pass: ShadowPass;
+@group(1) @binding(0) var<uniform> shadow_pass: ShadowPass;
 
 @vertex
 fn vs_shadow(@builtin(vertex_index) vi: u32) -> @builtin(position) vec4<f32> {
     let p = vertices[indices[vi]].position.xyz;
-    return shadow_clip(frame.lights[shadow_pass.light.x].shadow, p);
+    return shadow_clip(frame_u.lights[shadow_pass.light.x].shadow, p);
 }

@@ -20,6 +20,9 @@
 @group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
 @group(0) @binding(7) var output: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(8) var<storage, read> covered: Covered;
+// The same frame as a uniform, for the camera and the lights (see
+// `raster.wgsl`); what steers control flow is read from `frame`.
+@group(0) @binding(9) var<uniform> frame_u: Frame;
 
 @group(1) @binding(0) var<storage, read> material: Material;
 // The packed codes of the four arrays (maps, weights, shell SH, core), one
@@ -256,7 +259,7 @@ fn light_coeff(i: u32, n: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: 
 // Whether light `l` reaches the world point `p` (normal offset along the
 // geometric normal, then a single depth comparison).
 fn lit(l: u32, p: vec3<f32>, n_geom: vec3<f32>) -> bool {
-    let light = frame.lights[l];
+    let light = frame_u.lights[l];
     if dot(light.direction.xyz, n_geom) <= 0.0 {
         return false;
     }
@@ -303,14 +306,10 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let uv = v0.uv.xy * b.x + v1.uv.xy * b.y + v2.uv.xy * b.z;
     let texel = texel_of(uv, material.tile.xy, vec2<u32>(TEXELS_X, TEXELS_Y));
 
-    let cam = frame.camera;
-    var to_eye = -cam.forward.xyz;
-    if cam.half.z < 0.5 {
-        to_eye = normalize(cam.origin.xyz - p);
-    }
-    if cam.shade_view.w > 0.5 {
-        to_eye = cam.shade_view.xyz;
-    }
+    let cam = frame_u.camera;
+    // Selects, not branches, on the uniform's values.
+    var to_eye = select(normalize(cam.origin.xyz - p), -cam.forward.xyz, cam.half.z > 0.5);
+    to_eye = select(to_eye, cam.shade_view.xyz, cam.shade_view.w > 0.5);
     var wv = to_local(frame_l, to_eye);
     wv.z = max(wv.z, 1e-3);
     var views = hemisphere_lookup(normalize(wv), VIEW_N, false);
@@ -329,7 +328,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var rad = vec3<f32>(0.0);
     if frame.size.z == 0u {
         for (var l = 0u; l < frame.size.w; l++) {
-            let light = frame.lights[l];
+            let light = frame_u.lights[l];
             var r = vec3<f32>(0.0);
             let local = to_local(frame_l, light.direction.xyz);
             if local.z > 0.0 && (frame.flags.x == 0u || lit(l, p, n_geom)) {

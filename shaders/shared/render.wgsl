@@ -237,10 +237,9 @@ fn camera_clip(c: Camera, p: vec3<f32>) -> vec4<f32> {
     let z = dot(q, c.forward.xyz);
     let near = c.depth.x;
     let far = c.depth.y;
-    if c.half.z > 0.5 {
-        return vec4<f32>(x / c.half.x, y / c.half.y, (z - near) / (far - near), 1.0);
-    }
-    return vec4<f32>(x / c.half.x, y / c.half.y, far * (z - near) / (far - near), z);
+    // A select, not a branch: the camera may be a uniform (see `raster.wgsl`).
+    let ortho = c.half.z > 0.5;
+    return vec4<f32>(x / c.half.x, y / c.half.y, select(far, 1.0, ortho) * (z - near) / (far - near), select(z, 1.0, ortho));
 }
 
 // World point to a light's shadow-map space: xy in [-1, 1], z depth in [0, 1].

@@ -389,11 +389,26 @@ impl Renderer {
         let layout = |label: &str, e: &[wgpu::BindGroupLayoutEntry]| {
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: e })
         };
+        let uniform = |binding: u32, visibility: wgpu::ShaderStages| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
         let raster_layout = layout(
             "srtf raster",
-            &[storage(0, S::VERTEX, true), storage(1, S::VERTEX, true), storage(2, S::VERTEX, true)],
+            &[
+                storage(0, S::VERTEX, true),
+                storage(1, S::VERTEX, true),
+                storage(2, S::VERTEX, true),
+                uniform(3, S::VERTEX),
+            ],
         );
-        let shadow_layout = layout("srtf shadow pass", &[storage(0, S::VERTEX, true)]);
+        let shadow_layout = layout("srtf shadow pass", &[uniform(0, S::VERTEX)]);
         let vertex_layout = layout(
             "srtf vertex pass",
             &[
@@ -435,6 +450,7 @@ impl Renderer {
                     count: None,
                 },
                 storage(8, S::COMPUTE, true),
+                uniform(9, S::COMPUTE),
             ],
         );
         let compact_layout = layout(
@@ -972,7 +988,7 @@ impl Renderer {
         let frame_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf frame"),
             contents: bytemuck::bytes_of(&frame),
-            usage: wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::UNIFORM,
         });
         // A uniform buffer of fixed size (`vertex.wgsl`); the counts above
         // never index past it (at most 8 bands, so 64 coefficients per light).
@@ -1020,6 +1036,7 @@ impl Renderer {
                 frame_buf.as_entire_binding(),
                 object.vertices.as_entire_binding(),
                 object.indices.as_entire_binding(),
+                frame_buf.as_entire_binding(),
             ]),
         });
         let draw = (object.triangle_count * 3) as u32;
@@ -1034,7 +1051,7 @@ impl Renderer {
             let pass_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("srtf shadow pass"),
                 contents: bytemuck::bytes_of(&[l, 0u32, 0, 0]),
-                usage: wgpu::BufferUsages::STORAGE,
+                usage: wgpu::BufferUsages::UNIFORM,
             });
             let pass_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("srtf shadow pass"),
@@ -1145,6 +1162,7 @@ impl Renderer {
                     wgpu::BindingResource::TextureView(&shadow_view),
                     wgpu::BindingResource::TextureView(&out_view),
                     targets.covered.as_entire_binding(),
+                    frame_buf.as_entire_binding(),
                 ]),
             });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
