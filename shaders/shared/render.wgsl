@@ -78,10 +78,33 @@ struct Material {
     params: vec4<u32>,
     // Scalars per unit of maps, weights, shell SH, core.
     scalars: vec4<u32>,
-    // x: offset of the view-group table in `ptable`.
+    // Unused.
     misc: vec4<u32>,
     // x, y: tile size, mm.
     tile: vec4<f32>,
+}
+
+// Pixels per workgroup of the shading pass.
+const COVERED_GROUP: u32 = 64u;
+
+// The covered pixels (`compact.wgsl`): the first three words are the shading
+// pass's indirect dispatch (workgroups x, y, z: the frame sets (0, 1, 1)),
+// then the count, then each pixel as `y << 16 | x`.
+struct CoveredList {
+    groups: atomic<u32>,
+    one_y: u32,
+    one_z: u32,
+    count: atomic<u32>,
+    pixels: array<u32>,
+}
+
+// The same, read by the shading pass.
+struct Covered {
+    groups: u32,
+    one_y: u32,
+    one_z: u32,
+    count: u32,
+    pixels: array<u32>,
 }
 
 struct Vertex {
@@ -214,10 +237,9 @@ fn camera_clip(c: Camera, p: vec3<f32>) -> vec4<f32> {
     let z = dot(q, c.forward.xyz);
     let near = c.depth.x;
     let far = c.depth.y;
-    if c.half.z > 0.5 {
-        return vec4<f32>(x / c.half.x, y / c.half.y, (z - near) / (far - near), 1.0);
-    }
-    return vec4<f32>(x / c.half.x, y / c.half.y, far * (z - near) / (far - near), z);
+    // A select, not a branch: the camera may be a uniform (see `raster.wgsl`).
+    let ortho = c.half.z > 0.5;
+    return vec4<f32>(x / c.half.x, y / c.half.y, select(far, 1.0, ortho) * (z - near) / (far - near), select(z, 1.0, ortho));
 }
 
 // World point to a light's shadow-map space: xy in [-1, 1], z depth in [0, 1].

@@ -14,10 +14,21 @@
 //!   dots the vertex's coefficients with the frame's lighting; (2) in local
 //!   mode with shadows, a depth-only pass per light into a shadow-map array
 //!   layer; (3) a visibility pass (`raster.wgsl`) writes the triangle and
-//!   barycentrics per pixel; (4) a compute pass (`resolve.wgsl`) shades each
-//!   covered pixel once (deferred shading; background pixels return at
-//!   once) into an `Rgba32Float` storage texture, which is copied to a
-//!   staging buffer with 256-byte-aligned rows and read back.
+//!   barycentrics per pixel; (4) a compute pass (`compact.wgsl`) lists the
+//!   covered pixels and writes the background's zeros; (5) a compute pass
+//!   (`resolve.wgsl`), dispatched indirectly over that list, shades each
+//!   covered pixel once (deferred shading) into an `Rgba32Float` storage
+//!   texture, which is copied to a staging buffer with 256-byte-aligned rows
+//!   and read back.
+//! - **Costs on llvmpipe** (`srtf bench render --profile`; BENCHMARKS.md
+//!   "Frame time"). The software driver runs a shader in 8-lane SIMD groups
+//!   and executes every side of a branch that is not uniform, every case of
+//!   a switch on a value read from a buffer, and keeps loops over such
+//!   counts rolled. Hence the compaction (an early return on background
+//!   pixels saved nothing: every pixel paid for the whole shading), and one
+//!   shading pipeline per material layout ([`GpuMaterial`] holds it): the
+//!   layout (grid, terms, formats) enters `resolve.wgsl` as override
+//!   constants, so that the decode is one case and the loops unroll.
 //! - **Why storage buffers, not textures.** Every lookup of the SRTF is an
 //!   explicit bilinear blend over the hemisphere grid's samples (the
 //!   hemisphere map is not a texture's bilinear filter), so no fetch needs
@@ -128,8 +139,10 @@ fn format_code(f: Format) -> u32 {
 #[derive(Debug)]
 pub struct GpuMaterial {
     bind_group: wgpu::BindGroup,
+    /// The shading pipeline specialised for this material's layout.
+    resolve: wgpu::ComputePipeline,
     texels: [usize; 2],
-    /// Bytes uploaded: packed arrays, per-layer scales and offsets, view groups.
+    /// Bytes uploaded: packed arrays, per-layer scales and offsets.
     pub bytes: u64,
     _buffers: Vec<wgpu::Buffer>,
 }
@@ -195,6 +208,8 @@ struct Targets {
     bary: wgpu::Texture,
     depth: wgpu::Texture,
     output: wgpu::Texture,
+    /// The covered pixels (`CoveredList` in `shared/render.wgsl`).
+    covered: wgpu::Buffer,
     readback: Readback,
     triangle_readback: wgpu::Buffer,
 }
@@ -227,12 +242,77 @@ pub struct Interpolation {
     pub lights: Taps,
 }
 
-/// The pipelines, built once per device; frames of any size and object.
+/// Passes a profiling frame leaves out ([`Renderer::render_skipping`], for
+/// `srtf bench render --profile`): the cost of a pass is the difference in
+/// process CPU time with and without it. A frame with a pass left out is not
+/// a valid image.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Skip {
+    /// The per-vertex compute pass.
+    pub vertex: bool,
+    /// The shadow maps' draws (their clears stay).
+    pub shadow_draw: bool,
+    /// The shadow-map passes, clears included.
+    pub shadow_pass: bool,
+    /// The visibility draw (its clears stay).
+    pub visibility_draw: bool,
+    /// The compaction pass that lists the covered pixels.
+    pub compact: bool,
+    /// The shading (resolve) dispatch.
+    pub resolve: bool,
+}
+
+/// What a shading pipeline is specialised for: `resolve.wgsl`'s override
+/// constants, in the order of [`LAYOUT_CONSTANTS`].
+type MaterialLayout = [u32; 25];
+
+/// The names of `resolve.wgsl`'s material-layout override constants.
+const LAYOUT_CONSTANTS: [&str; 25] = [
+    "TEXELS_X",
+    "TEXELS_Y",
+    "VIEW_N",
+    "LIGHT_N",
+    "TERMS",
+    "MAP_CHANNELS",
+    "WEIGHT_CHANNELS",
+    "SH_COEFFS",
+    "FMT_MAPS",
+    "FMT_WEIGHTS",
+    "FMT_SH",
+    "FMT_CORE",
+    "MAP_SCALARS",
+    "WEIGHT_SCALARS",
+    "SH_SCALARS",
+    "CODE_BASE_MAPS",
+    "CODE_BASE_WEIGHTS",
+    "CODE_BASE_SH",
+    "CODE_BASE_CORE",
+    "PARAMS_MAPS",
+    "PARAMS_WEIGHTS",
+    "PARAMS_SH",
+    "PARAMS_CORE",
+    "VIEW_BLOCK",
+    "PARAMS_UNIFORM",
+];
+
+/// Entries (vec4) of the material's parameters a uniform buffer holds
+/// (`PARAMS_UNIFORM_ENTRIES` in `resolve.wgsl`: 64 KiB, wgpu's default limit).
+const PARAMS_UNIFORM_ENTRIES: usize = 4096;
+
+/// The pipelines, built once per device (the shading pass once per material
+/// layout); frames of any size and object.
 pub struct Renderer {
     raster: wgpu::RenderPipeline,
     shadow: wgpu::RenderPipeline,
     vertex: wgpu::ComputePipeline,
-    resolve: wgpu::ComputePipeline,
+    compact: wgpu::ComputePipeline,
+    compact_layout: wgpu::BindGroupLayout,
+    resolve_module: wgpu::ShaderModule,
+    resolve_pipeline_layout: wgpu::PipelineLayout,
+    interpolation: Interpolation,
+    /// Shading pipelines by material layout (the override constants of
+    /// `resolve.wgsl`), built when a material of a new layout is uploaded.
+    resolve_pipelines: Mutex<Vec<(MaterialLayout, wgpu::ComputePipeline)>>,
     raster_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     vertex_layout: wgpu::BindGroupLayout,
@@ -289,6 +369,10 @@ fn storage_buffer(device: &wgpu::Device, label: &str, bytes: &[u8], extra: wgpu:
     })
 }
 
+/// Entries of the vertex pass's lighting uniform (`LIGHTING_ENTRIES` in
+/// `vertex.wgsl`): [`MAX_LIGHTS`] lights of at most 8 SH bands.
+const LIGHTING_ENTRIES: usize = MAX_LIGHTS * 64;
+
 const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
@@ -305,18 +389,42 @@ impl Renderer {
         let layout = |label: &str, e: &[wgpu::BindGroupLayoutEntry]| {
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: e })
         };
+        let uniform = |binding: u32, visibility: wgpu::ShaderStages| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
         let raster_layout = layout(
             "srtf raster",
-            &[storage(0, S::VERTEX, true), storage(1, S::VERTEX, true), storage(2, S::VERTEX, true)],
+            &[
+                storage(0, S::VERTEX, true),
+                storage(1, S::VERTEX, true),
+                storage(2, S::VERTEX, true),
+                uniform(3, S::VERTEX),
+            ],
         );
-        let shadow_layout = layout("srtf shadow pass", &[storage(0, S::VERTEX, true)]);
+        let shadow_layout = layout("srtf shadow pass", &[uniform(0, S::VERTEX)]);
         let vertex_layout = layout(
             "srtf vertex pass",
             &[
                 storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
-                storage(3, S::COMPUTE, true),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 3,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
                 storage(4, S::COMPUTE, false),
                 storage(5, S::COMPUTE, true),
             ],
@@ -341,6 +449,26 @@ impl Renderer {
                     },
                     count: None,
                 },
+                storage(8, S::COMPUTE, true),
+                uniform(9, S::COMPUTE),
+            ],
+        );
+        let compact_layout = layout(
+            "srtf compaction",
+            &[
+                storage(0, S::COMPUTE, true),
+                texture(1, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
+                storage(2, S::COMPUTE, false),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 3,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: wgpu::TextureFormat::Rgba32Float,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                    },
+                    count: None,
+                },
             ],
         );
         let material_layout = layout(
@@ -348,7 +476,16 @@ impl Renderer {
             &[
                 storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
-                storage(2, S::COMPUTE, true),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
                 storage(3, S::COMPUTE, true),
             ],
         );
@@ -412,8 +549,6 @@ impl Renderer {
             multiview_mask: None,
             cache: None,
         });
-        let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
-        let constants = [("VIEW_TAPS", taps(interpolation.views)), ("LIGHT_TAPS", taps(interpolation.lights))];
         let compute = |file: &str,
                        label: &str,
                        groups: &[&wgpu::BindGroupLayout],
@@ -430,12 +565,19 @@ impl Renderer {
             }))
         };
         let vertex = compute("render/vertex.wgsl", "srtf vertex pass", &[&vertex_layout], &[])?;
-        let resolve = compute("render/resolve.wgsl", "srtf resolve", &[&resolve_layout, &material_layout], &constants)?;
+        let compact = compute("render/compact.wgsl", "srtf compaction", &[&compact_layout], &[])?;
+        let resolve_module = shaders::module(device, "render/resolve.wgsl")?;
+        let resolve_pipeline_layout = pipeline_layout("srtf resolve", &[&resolve_layout, &material_layout]);
         Ok(Renderer {
             raster,
             shadow,
             vertex,
-            resolve,
+            compact,
+            compact_layout,
+            resolve_module,
+            resolve_pipeline_layout,
+            interpolation,
+            resolve_pipelines: Mutex::new(Vec::new()),
             raster_layout,
             shadow_layout,
             vertex_layout,
@@ -444,6 +586,29 @@ impl Renderer {
             targets: Mutex::new(None),
             shadow_maps: Mutex::new(None),
         })
+    }
+
+    /// The shading pipeline for materials of `layout` (built on first use;
+    /// a compile on llvmpipe takes about a second).
+    fn resolve_pipeline(&self, device: &wgpu::Device, layout: MaterialLayout) -> wgpu::ComputePipeline {
+        let mut cache = self.resolve_pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = cache.iter().find(|(l, _)| *l == layout) {
+            return p.clone();
+        }
+        let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
+        let mut constants: Vec<(&str, f64)> =
+            vec![("VIEW_TAPS", taps(self.interpolation.views)), ("LIGHT_TAPS", taps(self.interpolation.lights))];
+        constants.extend(LAYOUT_CONSTANTS.iter().zip(layout).map(|(&n, v)| (n, f64::from(v))));
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("srtf resolve"),
+            layout: Some(&self.resolve_pipeline_layout),
+            module: &self.resolve_module,
+            entry_point: Some("cs_main"),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() },
+            cache: None,
+        });
+        cache.push((layout, pipeline.clone()));
+        pipeline
     }
 
     /// Uploads a compressed material; it stays resident while the handle lives.
@@ -461,7 +626,7 @@ impl Renderer {
         }
         // Per RGBA layer of each array: its four maps' scales, then their
         // offsets (the same numbers as the asset's (scale, offset) pairs,
-        // arranged so that one load serves a layer); then the view groups.
+        // arranged so that one load serves a layer).
         let arrays = [&m.maps, &m.weights, &m.sh, &m.core];
         let mut layer_params: Vec<[f32; 4]> = Vec::new();
         let mut param_base = [0u32; 4];
@@ -479,7 +644,6 @@ impl Renderer {
                 }
             }
         }
-        let groups: Vec<u32> = (0..m.view_n * m.view_n).map(|v| m.group_of(v) as u32).collect();
         // The four arrays' codes in one buffer (each a whole number of words).
         let mut codes: Vec<u8> = Vec::new();
         let mut code_base = [0u32; 4];
@@ -498,6 +662,34 @@ impl Renderer {
             misc: [0, 0, 0, 0],
             tile: [m.tile_mm[0] as f32, m.tile_mm[1] as f32, 0.0, 0.0],
         };
+        let layout: MaterialLayout = [
+            uniform.grid[0],
+            uniform.grid[1],
+            uniform.grid[2],
+            uniform.grid[3],
+            uniform.terms[0],
+            uniform.terms[1],
+            uniform.terms[2],
+            uniform.terms[3],
+            uniform.formats[0],
+            uniform.formats[1],
+            uniform.formats[2],
+            uniform.formats[3],
+            uniform.scalars[0],
+            uniform.scalars[1],
+            uniform.scalars[2],
+            code_base[0],
+            code_base[1],
+            code_base[2],
+            code_base[3],
+            param_base[0],
+            param_base[1],
+            param_base[2],
+            param_base[3],
+            m.view_block.clamp(1, m.view_n.max(1)) as u32,
+            u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
+        ];
+        let resolve = self.resolve_pipeline(device, layout);
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf material"),
             contents: bytemuck::bytes_of(&uniform),
@@ -506,28 +698,51 @@ impl Renderer {
         let none = wgpu::BufferUsages::empty();
 
         let codes_buf = storage_buffer(device, "material codes", &codes, none);
-        let meta_buf = storage_buffer(device, "material view groups", bytemuck::cast_slice(&groups), none);
-        let params_buf = storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none);
+        // The parameters in a uniform buffer of the fixed size the shader
+        // declares when they fit, else in a storage buffer; the other binding
+        // gets a placeholder.
+        let in_uniform = layer_params.len() <= PARAMS_UNIFORM_ENTRIES;
+        let params_buf = if in_uniform {
+            let mut padded = layer_params.clone();
+            padded.resize(PARAMS_UNIFORM_ENTRIES, [0.0; 4]);
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("material layer params"),
+                contents: bytemuck::cast_slice(&padded),
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+        } else {
+            storage_buffer(device, "material layer params", bytemuck::cast_slice(&layer_params), none)
+        };
+        let placeholder = if in_uniform {
+            storage_buffer(device, "material params placeholder", &[], none)
+        } else {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("material params placeholder"),
+                size: (PARAMS_UNIFORM_ENTRIES * 16) as u64,
+                usage: wgpu::BufferUsages::UNIFORM,
+                mapped_at_creation: false,
+            })
+        };
+        let (uniform_params, storage_params) =
+            if in_uniform { (&params_buf, &placeholder) } else { (&placeholder, &params_buf) };
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf material"),
             layout: &self.material_layout,
             entries: &entries(&[
                 ubuf.as_entire_binding(),
                 codes_buf.as_entire_binding(),
-                meta_buf.as_entire_binding(),
-                params_buf.as_entire_binding(),
+                uniform_params.as_entire_binding(),
+                storage_params.as_entire_binding(),
             ]),
         });
         // What the GPU holds: the packed codes, the per-layer scales and
         // offsets (the asset's 8 bytes per map, padded to whole layers: the
-        // core's 3 maps take a 4-lane layer) and the view-group table.
-        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>()
-            + (layer_params.len() * 16 + groups.len() * 4) as u64;
-        let mut buffers = vec![codes_buf];
-        buffers.push(ubuf);
-        buffers.push(meta_buf);
-        buffers.push(params_buf);
-        Ok(GpuMaterial { bind_group, texels: m.texels, bytes, _buffers: buffers })
+        // core's 3 maps take a 4-lane layer; a uniform buffer is padded to
+        // its fixed 64 KiB, and the placeholder counts too). A view's group
+        // is computed from the view block (`VIEW_BLOCK`).
+        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>() + params_buf.size() + placeholder.size();
+        let buffers = vec![codes_buf, ubuf, params_buf, placeholder];
+        Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, _buffers: buffers })
     }
 
     /// Uploads an object; it stays resident while the handle lives.
@@ -637,7 +852,13 @@ impl Renderer {
             usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
             mapped_at_creation: false,
         });
-        *guard = Some(Targets { width, height, triangle, bary, depth, output, readback, triangle_readback });
+        let covered = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("srtf covered pixels"),
+            size: 16 + 4 * u64::from(width) * u64::from(height),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        *guard = Some(Targets { width, height, triangle, bary, depth, output, covered, readback, triangle_readback });
         Ok(guard)
     }
 
@@ -674,6 +895,19 @@ impl Renderer {
         object: &GpuObject,
         params: &FrameParams,
         triangles: bool,
+    ) -> Result<GpuFrame, RenderError> {
+        self.render_skipping(ctx, material, object, params, triangles, Skip::default())
+    }
+
+    /// [`Renderer::render`] leaving out the passes `skip` names (profiling).
+    pub fn render_skipping(
+        &self,
+        ctx: &GpuContext,
+        material: &GpuMaterial,
+        object: &GpuObject,
+        params: &FrameParams,
+        triangles: bool,
+        skip: Skip,
     ) -> Result<GpuFrame, RenderError> {
         let started = Instant::now();
         let device = &ctx.device;
@@ -754,10 +988,18 @@ impl Renderer {
         let frame_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf frame"),
             contents: bytemuck::bytes_of(&frame),
-            usage: wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::UNIFORM,
         });
-        let lighting_buf =
-            storage_buffer(device, "srtf lighting", bytemuck::cast_slice(&lighting), wgpu::BufferUsages::empty());
+        // A uniform buffer of fixed size (`vertex.wgsl`); the counts above
+        // never index past it (at most 8 bands, so 64 coefficients per light).
+        let n = lighting.len().min(LIGHTING_ENTRIES);
+        lighting.truncate(n);
+        lighting.resize(LIGHTING_ENTRIES, [0.0; 4]);
+        let lighting_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf lighting"),
+            contents: bytemuck::cast_slice(&lighting),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
         let targets_guard = self.targets(device, w, h)?;
         let targets = targets_guard.as_ref().expect("just created");
         let layers = if shadows { params.lights.len() as u32 } else { 1 };
@@ -778,7 +1020,7 @@ impl Renderer {
                 object.transfer_dims.as_entire_binding(),
             ]),
         });
-        {
+        if !skip.vertex {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("srtf vertex pass"),
                 timestamp_writes: None,
@@ -794,11 +1036,12 @@ impl Renderer {
                 frame_buf.as_entire_binding(),
                 object.vertices.as_entire_binding(),
                 object.indices.as_entire_binding(),
+                frame_buf.as_entire_binding(),
             ]),
         });
         let draw = (object.triangle_count * 3) as u32;
         // (2) shadow maps.
-        for l in 0..layers {
+        for l in 0..if skip.shadow_pass { 0 } else { layers } {
             let view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2),
                 base_array_layer: l,
@@ -808,7 +1051,7 @@ impl Renderer {
             let pass_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("srtf shadow pass"),
                 contents: bytemuck::bytes_of(&[l, 0u32, 0, 0]),
-                usage: wgpu::BufferUsages::STORAGE,
+                usage: wgpu::BufferUsages::UNIFORM,
             });
             let pass_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("srtf shadow pass"),
@@ -827,7 +1070,7 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            if shadows {
+            if shadows && !skip.shadow_draw {
                 pass.set_pipeline(&self.shadow);
                 pass.set_bind_group(0, &raster_bg, &[]);
                 pass.set_bind_group(1, &pass_bg, &[]);
@@ -870,19 +1113,42 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.raster);
-            pass.set_bind_group(0, &raster_bg, &[]);
-            pass.draw(0..draw, 0..1);
+            if !skip.visibility_draw {
+                pass.set_pipeline(&self.raster);
+                pass.set_bind_group(0, &raster_bg, &[]);
+                pass.draw(0..draw, 0..1);
+            }
         }
-        // (4) shading.
-        {
-            let tri_view = targets.triangle.create_view(&Default::default());
+        // (4) the covered pixels, and the background's zeros.
+        let tri_view = targets.triangle.create_view(&Default::default());
+        let out_view = targets.output.create_view(&Default::default());
+        ctx.queue.write_buffer(&targets.covered, 0, bytemuck::cast_slice(&[0u32, 1, 1, 0]));
+        if !skip.compact {
+            let compact_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("srtf compaction"),
+                layout: &self.compact_layout,
+                entries: &entries(&[
+                    frame_buf.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&tri_view),
+                    targets.covered.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&out_view),
+                ]),
+            });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("srtf compaction"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.compact);
+            pass.set_bind_group(0, &compact_bg, &[]);
+            pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
+        }
+        // (5) shading, one invocation per covered pixel.
+        if !skip.resolve {
             let bary_view = targets.bary.create_view(&Default::default());
             let shadow_view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2Array),
                 ..Default::default()
             });
-            let out_view = targets.output.create_view(&Default::default());
             let resolve_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("srtf resolve"),
                 layout: &self.resolve_layout,
@@ -895,16 +1161,18 @@ impl Renderer {
                     wgpu::BindingResource::TextureView(&bary_view),
                     wgpu::BindingResource::TextureView(&shadow_view),
                     wgpu::BindingResource::TextureView(&out_view),
+                    targets.covered.as_entire_binding(),
+                    frame_buf.as_entire_binding(),
                 ]),
             });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("srtf resolve"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&self.resolve);
+            pass.set_pipeline(&material.resolve);
             pass.set_bind_group(0, &resolve_bg, &[]);
             pass.set_bind_group(1, &material.bind_group, &[]);
-            pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
+            pass.dispatch_workgroups_indirect(&targets.covered, 0);
         }
         targets.readback.encode_copy(&mut encoder, &targets.output)?;
         let tri_row = padded_bytes_per_row(w, 4);
