@@ -263,3 +263,87 @@ fn odd_frame_sizes_read_back_right() {
         }
     }
 }
+
+/// The lighting cache: frames that reuse the previous frame's per-vertex
+/// pass and shadow maps (same object and lighting, another camera, size or
+/// exposure) are identical to frames from a renderer that recomputes
+/// everything, and a change of light, environment or object is not missed.
+/// The sequence alternates what changes; every frame is compared bit for
+/// bit with a cache-off renderer's frame of the same parameters.
+#[test]
+fn the_lighting_cache_reuses_only_what_is_unchanged() {
+    let Some(gpu) = gpu() else { return };
+    let material = compressed(Quant::Auto { tolerance: 0.005 });
+    // Another object with the same bounds (so the same light views): the
+    // torus coarsely tessellated, whose shadow maps and shading differ.
+    let other = {
+        let (mesh, _) = srtf::mesh::builtin::torus(6.0, 2.5, 12, 8).unwrap();
+        let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).unwrap();
+        ObjectAsset::precompute(
+            mesh,
+            tables(),
+            "jade",
+            &core,
+            &srtf::object::ObjectSettings::default(),
+            &|_| {},
+            &std::sync::atomic::AtomicBool::new(false),
+        )
+        .unwrap()
+    };
+    let cam2 = framing_camera(&object().mesh, DVec3::new(-0.5, 0.8, 0.2), DVec3::Y);
+    let sun2 = DirectionalLight { direction: DVec3::new(-0.6, 0.7, 0.3).normalize(), irradiance: [1.5, 1.2, 1.0] };
+    let local = |camera: MeshCamera, light: DirectionalLight, shadows: bool| {
+        let mut p = FrameParams::local(camera, 96, 80, light);
+        p.shadows = shadows;
+        p.shadow_map = 512;
+        p
+    };
+    let env = |camera: MeshCamera| {
+        let mut p = FrameParams::local(camera, 96, 80, sun());
+        p.mode = Mode::Environment;
+        p.lights.clear();
+        p.environment = Some(environment());
+        p
+    };
+    // (parameters, which object: 0 the shared torus, 1 another upload of it)
+    let sequence = [
+        (local(camera(), sun(), true), 0),
+        (local(cam2.clone(), sun(), true), 0), // camera only: both passes reused
+        (local(cam2.clone(), sun2, true), 0),  // light: both recomputed
+        (local(camera(), sun2, true), 1),      // another object: recomputed
+        (local(camera(), sun2, true), 0),      // back: the first object's shading is stale
+        (env(camera()), 0),                    // environment
+        (env(cam2.clone()), 0),                // camera only
+        (local(cam2.clone(), sun2, false), 0), // shadows off
+        (local(cam2, sun2, true), 0),          // shadows on again
+    ];
+    let rendered = gpu
+        .run(move |ctx| {
+            let cached = Renderer::new(&ctx.device).unwrap();
+            let fresh = Renderer::new(&ctx.device).unwrap();
+            fresh.set_lighting_cache(false);
+            let (mc, mf) =
+                (cached.upload_material(ctx, &material).unwrap(), fresh.upload_material(ctx, &material).unwrap());
+            let objects_c = [cached.upload_object(ctx, object()).unwrap(), cached.upload_object(ctx, &other).unwrap()];
+            let objects_f = [fresh.upload_object(ctx, object()).unwrap(), fresh.upload_object(ctx, &other).unwrap()];
+            sequence
+                .iter()
+                .map(|(p, o)| {
+                    let a = cached.render(ctx, &mc, &objects_c[*o], p, false).unwrap().image;
+                    let b = fresh.render(ctx, &mf, &objects_f[*o], p, false).unwrap().image;
+                    (a, b)
+                })
+                .collect::<Vec<_>>()
+        })
+        .unwrap();
+    let mut sums = Vec::new();
+    for (i, (a, b)) in rendered.iter().enumerate() {
+        assert_eq!(a.data, b.data, "frame {i}: the cached frame differs from a recomputed one");
+        let sum: f64 = a.data.iter().flatten().map(|&v| v as f64).sum();
+        assert!(sum > 0.0, "frame {i} is black");
+        sums.push(sum);
+    }
+    assert_ne!(sums[1], sums[2], "a new light changes the frame");
+    assert_ne!(sums[4], sums[5], "the environment changes the frame");
+    assert_ne!(sums[3], sums[4], "the other object is another frame");
+}

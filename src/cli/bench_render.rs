@@ -64,6 +64,12 @@ pub struct Args {
     /// difference).
     #[arg(long)]
     pub profile: bool,
+    /// Reuse the per-vertex pass and the shadow maps while the lighting is
+    /// unchanged (the renderer's default): `on` measures a stream whose
+    /// camera moves under fixed lighting (use with --orbit-deg), `off` a
+    /// frame that recomputes everything, as after every change of light.
+    #[arg(long, default_value = "off", value_parser = ["on", "off"])]
+    pub lighting_cache: String,
 }
 
 /// CPU time of this process (every thread, the software driver's included),
@@ -169,9 +175,11 @@ pub fn run(a: Args) -> Result<()> {
             "auto, nearest views and lights" => Interpolation { views: Taps::Nearest, lights: Taps::Nearest },
             _ => Interpolation::default(),
         };
+        let cache = a.lighting_cache == "on";
         let resident = gpu
             .run(move |ctx| -> Result<_, srtf::render::RenderError> {
                 let r = Renderer::with_interpolation(&ctx.device, interp)?;
+                r.set_lighting_cache(cache);
                 let m = r.upload_material(ctx, &m2)?;
                 let o = r.upload_object(ctx, &o2)?;
                 Ok(Arc::new((r, m, o)))

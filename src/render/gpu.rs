@@ -165,7 +165,16 @@ pub struct GpuObject {
     radius: f64,
     /// Bytes uploaded (mesh, coefficients, matrices, the per-vertex shading buffer).
     pub bytes: u64,
+    /// Unique among the objects of a process (the shadow maps' cache key).
+    id: u64,
+    /// The lighting the `shading` buffer holds the vertex pass's results
+    /// for (a digest of everything the pass reads besides the object), or
+    /// `None`.
+    shading_key: Mutex<Option<blake3::Hash>>,
 }
+
+/// Ids of uploaded objects.
+static NEXT_OBJECT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
 
 impl GpuMaterial {
     /// Texels of the material's tile.
@@ -218,6 +227,8 @@ struct ShadowMaps {
     side: u32,
     layers: u32,
     texture: wgpu::Texture,
+    /// The object and light views the maps hold depth for, or `None`.
+    key: Option<(u64, blake3::Hash)>,
 }
 
 /// How many sampled directions a lookup blends.
@@ -320,6 +331,9 @@ pub struct Renderer {
     material_layout: wgpu::BindGroupLayout,
     targets: Mutex<Option<Targets>>,
     shadow_maps: Mutex<Option<ShadowMaps>>,
+    /// Reuse the per-vertex pass and the shadow maps of the previous frame
+    /// when only the camera (or the image size, exposure) changed.
+    lighting_cache: std::sync::atomic::AtomicBool,
 }
 
 impl std::fmt::Debug for Renderer {
@@ -585,6 +599,7 @@ impl Renderer {
             material_layout,
             targets: Mutex::new(None),
             shadow_maps: Mutex::new(None),
+            lighting_cache: std::sync::atomic::AtomicBool::new(true),
         })
     }
 
@@ -814,6 +829,8 @@ impl Renderer {
             centre,
             radius,
             bytes,
+            id: NEXT_OBJECT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+            shading_key: Mutex::new(None),
         })
     }
 
@@ -882,8 +899,18 @@ impl Renderer {
             usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
             view_formats: &[],
         });
-        *guard = Some(ShadowMaps { side, layers, texture });
+        *guard = Some(ShadowMaps { side, layers, texture, key: None });
         guard
+    }
+
+    /// Whether frames reuse the lighting-only passes (the per-vertex pass
+    /// and the shadow maps) of the previous frame of the same object and
+    /// lighting. On by default; `srtf bench render` measures both ways.
+    pub fn set_lighting_cache(&self, on: bool) {
+        self.lighting_cache.store(on, std::sync::atomic::Ordering::Relaxed);
+        if !on {
+            *self.shadow_maps.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        }
     }
 
     /// Renders one frame of `object` made of `material`. With `triangles`
@@ -1003,7 +1030,40 @@ impl Renderer {
         let targets_guard = self.targets(device, w, h)?;
         let targets = targets_guard.as_ref().expect("just created");
         let layers = if shadows { params.lights.len() as u32 } else { 1 };
-        let shadow_guard = self.shadow_maps(device, side, layers);
+        let mut shadow_guard = self.shadow_maps(device, side, layers);
+        // The lighting-only passes depend on the object and the lighting, not
+        // on the camera: a frame whose digests match the previous frame's
+        // keeps their results (an orbiting view, a resize, an exposure change).
+        let cache = self.lighting_cache.load(std::sync::atomic::Ordering::Relaxed);
+        let profiling = skip != Skip::default();
+        let vertex_key = {
+            let mut h = blake3::Hasher::new();
+            h.update(bytemuck::cast_slice(&[frame.size[2], frame.size[3]]));
+            h.update(bytemuck::cast_slice(&frame.counts));
+            h.update(bytemuck::cast_slice(&[frame.flags[2], frame.flags[3]]));
+            h.update(bytemuck::cast_slice(&lighting));
+            h.finalize()
+        };
+        let shadow_key = {
+            let mut h = blake3::Hasher::new();
+            h.update(bytemuck::cast_slice(&[side, layers, shadows as u32]));
+            for l in &frame.lights[..params.lights.len().min(MAX_LIGHTS)] {
+                h.update(bytemuck::bytes_of(&l.shadow));
+            }
+            (object.id, h.finalize())
+        };
+        let vertex_cached = {
+            let mut k = object.shading_key.lock().unwrap_or_else(|e| e.into_inner());
+            let hit = cache && !profiling && *k == Some(vertex_key);
+            *k = if profiling || skip.vertex { None } else { Some(vertex_key) };
+            hit
+        };
+        let shadow_cached = {
+            let maps = shadow_guard.as_mut().expect("just created");
+            let hit = cache && !profiling && maps.key == Some(shadow_key);
+            maps.key = if profiling { None } else { Some(shadow_key) };
+            hit
+        };
         let shadow_maps = shadow_guard.as_ref().expect("just created");
 
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("srtf frame") });
@@ -1020,7 +1080,7 @@ impl Renderer {
                 object.transfer_dims.as_entire_binding(),
             ]),
         });
-        if !skip.vertex {
+        if !skip.vertex && !vertex_cached {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("srtf vertex pass"),
                 timestamp_writes: None,
@@ -1041,7 +1101,7 @@ impl Renderer {
         });
         let draw = (object.triangle_count * 3) as u32;
         // (2) shadow maps.
-        for l in 0..if skip.shadow_pass { 0 } else { layers } {
+        for l in 0..if skip.shadow_pass || shadow_cached { 0 } else { layers } {
             let view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2),
                 base_array_layer: l,
