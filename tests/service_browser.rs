@@ -220,16 +220,7 @@ async fn the_client_streams_frames_and_a_drag_orbits() {
         16,
         srtf::envmap::SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.3, half_phi: 0.4, radiance: 6.0 },
     );
-    let r = srv
-        .http
-        .post(srv.url("/v1/environments?name=sky"))
-        .header("content-type", "image/x-exr")
-        .body(srtf::image_io::encode_exr(&sky, 0.0).unwrap())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 201);
-    let env: Value = r.json().await.unwrap();
+    let env = upload_environment(&srv, "sky", &sky).await;
     cdp.eval("loadObjects().then(() => 0)").await;
     cdp.wait_for("document.getElementById('env').options.length === 1", Duration::from_secs(10)).await;
     let sum = cdp.eval("srtfClient.lastFrameSum").await;
@@ -239,7 +230,7 @@ async fn the_client_streams_frames_and_a_drag_orbits() {
         Duration::from_secs(30),
     )
     .await;
-    assert_eq!(cdp.eval("srtfClient.lastView.environment").await, env["id"]);
+    assert_eq!(cdp.eval("srtfClient.lastView.environment").await, json!(env));
     assert_ne!(cdp.eval("srtfClient.lastFrameSum").await, sum, "the environment-lit frame differs");
     assert_eq!(cdp.eval("srtfClient.errors.length").await, 0, "{}", cdp.eval("srtfClient.errors.join('; ')").await);
 

@@ -177,17 +177,7 @@ async fn gpu_frames_match_the_cpu_twin_in_both_modes() {
 
     // 3. Environment: an uploaded sky, yaw 40, projected with the object's transfer bands.
     let sky = sky();
-    let r = srv
-        .http
-        .post(srv.url("/v1/environments?name=sky"))
-        .header("content-type", "image/x-exr")
-        .body(srtf::image_io::encode_exr(&sky, 0.0).unwrap())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 201);
-    let env: serde_json::Value = r.json().await.unwrap();
-    let env = env["id"].as_str().unwrap();
+    let env = upload_environment(&srv, "sky", &sky).await;
     let q = format!("width=128&height=112&azimuth=0&elevation=0&mode=environment&environment={env}&yaw=40");
     let img = exr(&srv, &format!("/v1/objects/{obj}/frame?{q}")).await;
     let settings = EnvSettings { bands: object.transfer_bands(), window: WindowSpec::Sinc4, yaw_deg: 40.0 };

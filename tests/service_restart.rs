@@ -34,6 +34,38 @@ fn spawn(data: &std::path::Path) -> (Child, String) {
     (child, format!("http://{addr}"))
 }
 
+/// The settings of a job slow enough to interrupt: 9 work units (8 light
+/// groups and the core pass).
+fn slow_settings() -> serde_json::Value {
+    json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 3000, "batches": 4, "light_group": 2})
+}
+
+/// Submits the slow material job on volume `vid` and waits until it runs
+/// with at least one checkpointed unit; returns its id and checkpoint folder.
+async fn start_slow_job(
+    http: &reqwest::Client,
+    base: &str,
+    data: &std::path::Path,
+    vid: &str,
+) -> (String, std::path::PathBuf) {
+    let (st, sub) =
+        post_json(http, &format!("{base}/v1/materials"), &json!({"volume": vid, "settings": slow_settings()})).await;
+    assert_eq!(st, 202);
+    let jid = sub["job"]["id"].as_str().unwrap().to_string();
+    let ckpt = data.join("checkpoints").join(&jid);
+    let t0 = Instant::now();
+    loop {
+        let (_, j) = get_json(http, &format!("{base}/v1/jobs/{jid}")).await;
+        assert_ne!(j["state"], "done", "the slow job finished before it could be interrupted; make it slower");
+        if j["state"] == "running" && units(&ckpt) >= 1 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(40), "the slow job never got going: {j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    (jid, ckpt)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn killed_mid_job_and_restarted() {
     let dir = tempfile::tempdir().unwrap();
@@ -51,22 +83,9 @@ async fn killed_mid_job_and_restarted() {
     assert_eq!(done["state"], "done", "{done}");
     let mat = done["result"]["material"].as_str().unwrap().to_string();
 
-    // A longer one, in 9 work units (8 light groups and the core pass), killed mid-way.
-    let slow = json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 3000, "batches": 4, "light_group": 2});
-    let (st, sub) = post_json(&http, &format!("{base}/v1/materials"), &json!({"volume": vid, "settings": slow})).await;
-    assert_eq!(st, 202);
-    let jid = sub["job"]["id"].as_str().unwrap().to_string();
-    let ckpt = dir.path().join("checkpoints").join(&jid);
-    let t0 = Instant::now();
-    loop {
-        let (_, j) = get_json(&http, &format!("{base}/v1/jobs/{jid}")).await;
-        assert_ne!(j["state"], "done", "the slow job finished before it could be killed; make it slower");
-        if j["state"] == "running" && units(&ckpt) >= 1 {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(40), "the slow job never got going: {j}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    // A longer one, killed mid-way.
+    let slow = slow_settings();
+    let (jid, ckpt) = start_slow_job(&http, &base, dir.path(), &vid).await;
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let saved = units(&ckpt);
@@ -110,21 +129,7 @@ async fn sigterm_checkpoints_the_running_job_and_exits() {
     let (st, vol) = post_json(&http, &format!("{base}/v1/volumes"), &tiny_volume()).await;
     assert_eq!(st, 201, "{vol}");
     let vid = vol["id"].as_str().unwrap().to_string();
-    let slow = json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 3000, "batches": 4, "light_group": 2});
-    let (st, sub) = post_json(&http, &format!("{base}/v1/materials"), &json!({"volume": vid, "settings": slow})).await;
-    assert_eq!(st, 202);
-    let jid = sub["job"]["id"].as_str().unwrap().to_string();
-    let ckpt = dir.path().join("checkpoints").join(&jid);
-    let t0 = Instant::now();
-    loop {
-        let (_, j) = get_json(&http, &format!("{base}/v1/jobs/{jid}")).await;
-        assert_ne!(j["state"], "done", "the slow job finished before the signal; make it slower");
-        if j["state"] == "running" && units(&ckpt) >= 1 {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(40), "the slow job never got going: {j}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let (jid, ckpt) = start_slow_job(&http, &base, dir.path(), &vid).await;
     let before = units(&ckpt);
     let term = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
     assert!(term.success());

@@ -199,3 +199,18 @@ pub fn icosphere_obj(radius: f64, levels: usize) -> String {
     }
     s
 }
+
+/// Uploads `img` as an EXR environment called `name`; returns its id (201 expected).
+pub async fn upload_environment(srv: &Server, name: &str, img: &srtf::image_io::Image) -> String {
+    let r = srv
+        .http
+        .post(srv.url(&format!("/v1/environments?name={name}")))
+        .header("content-type", "image/x-exr")
+        .body(srtf::image_io::encode_exr(img, 0.0).unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let env: Value = r.json().await.unwrap();
+    env["id"].as_str().unwrap().to_string()
+}
