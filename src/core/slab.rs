@@ -497,23 +497,30 @@ mod tests {
         let d = Dipole::for_core(&c).unwrap()[1];
         let w = 0.2;
         for i in [0usize, 1, 5, 10] {
-            let n = 16;
-            let mut sum = 0.0;
-            for a in 0..n {
-                for b in 0..n {
-                    for p in 0..n {
-                        for q in 0..n {
-                            let dx = i as f64 * w + (a as f64 - p as f64) * w / n as f64;
-                            let dy = (b as f64 - q as f64) * w / n as f64;
-                            sum += d.rd(dx.hypot(dy));
-                        }
-                    }
-                }
-            }
-            let want = sum / (n as f64).powi(4) * w * w;
+            let want = pair_average(|r| d.rd(r), i, w);
             // The midpoint pair average is itself accurate to about 1e-3 here.
             assert!((up[i][1] - want).abs() < 2e-3 * want, "offset {i}: {} vs {want}", up[i][1]);
         }
+    }
+
+    /// The average of `rd` over point pairs of two `w`-sized texels `i`
+    /// apart along x, by the 16^4-pair midpoint rule, times the texel area:
+    /// the brute-force texel-pair kernel.
+    fn pair_average(rd: impl Fn(f64) -> f64, i: usize, w: f64) -> f64 {
+        let n = 16;
+        let mut sum = 0.0;
+        for a in 0..n {
+            for b in 0..n {
+                for p in 0..n {
+                    for q in 0..n {
+                        let dx = i as f64 * w + (a as f64 - p as f64) * w / n as f64;
+                        let dy = (b as f64 - q as f64) * w / n as f64;
+                        sum += rd(dx.hypot(dy));
+                    }
+                }
+            }
+        }
+        sum / (n as f64).powi(4) * w * w
     }
 
     #[test]
@@ -550,20 +557,7 @@ mod tests {
         let d = &k.diffuse[1];
         let w = 0.2;
         for i in [2usize, 5] {
-            let n = 16;
-            let mut sum = 0.0;
-            for a in 0..n {
-                for b in 0..n {
-                    for p in 0..n {
-                        for q in 0..n {
-                            let dx = i as f64 * w + (a as f64 - p as f64) * w / n as f64;
-                            let dy = (b as f64 - q as f64) * w / n as f64;
-                            sum += d.rd(dx.hypot(dy));
-                        }
-                    }
-                }
-            }
-            let want = sum / (n as f64).powi(4) * w * w;
+            let want = pair_average(|r| d.rd(r), i, w);
             // The midpoint pair average is itself accurate to about 1e-3 here.
             assert!((up[i][1] - want).abs() < 2e-3 * want, "offset {i}: {} vs {want}", up[i][1]);
         }
