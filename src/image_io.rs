@@ -201,6 +201,92 @@ pub fn tone_map(linear: f32, exposure: f32) -> u8 {
     (s * 255.0 + 0.5).clamp(0.0, 255.0) as u8
 }
 
+/// [`tone_map`] for many values at one exposure, exactly, without a `powf`
+/// per value. `tone_map` is monotone in its input, so the code of `x` is
+/// the number of thresholds `t_c` (the smallest float whose code is at
+/// least `c`, found once by bisection on the float's bits) that `x`
+/// reaches. A table over [0, t_255] gives, per bin, a code no larger than
+/// that of any value in it; a value steps up from there past the
+/// thresholds it reaches (at most a few: sRGB spends at most about one
+/// code per bin of 1/4096). Non-finite and negative inputs go through
+/// `tone_map` itself.
+pub struct ToneMap {
+    exposure: f32,
+    thresholds: [f32; 255],
+    /// Bins per unit of input over [0, `top`].
+    scale: f32,
+    /// The smallest input that maps to the last reachable code.
+    top: f32,
+    /// The code that reaches: 255, or less at an exposure where no finite input reaches 255.
+    top_code: u8,
+    start: Vec<u8>,
+}
+
+/// Bins of [`ToneMap`]'s table.
+const TONE_BINS: usize = 4096;
+
+impl ToneMap {
+    /// The thresholds for `exposure` (255 bisections of 31 steps) and the table.
+    pub fn new(exposure: f32) -> ToneMap {
+        let mut thresholds = [f32::INFINITY; 255];
+        for (i, t) in thresholds.iter_mut().enumerate() {
+            let c = i as u8 + 1;
+            // The smallest non-negative finite float with code >= c, if any.
+            let (mut lo, mut hi) = (0u32, f32::MAX.to_bits());
+            if tone_map(f32::from_bits(hi), exposure) < c {
+                continue;
+            }
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if tone_map(f32::from_bits(mid), exposure) >= c {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            *t = f32::from_bits(lo);
+        }
+        let top_code = thresholds.iter().filter(|t| t.is_finite()).count() as u8;
+        let top = if top_code == 0 { f32::INFINITY } else { thresholds[top_code as usize - 1] };
+        let scale = if top.is_finite() && top > 0.0 { TONE_BINS as f32 / top } else { 0.0 };
+        // Bin k holds inputs from about k / scale: its start code is the
+        // code of the bin's lower edge one bin lower (a lower bound whatever
+        // the rounding of x * scale).
+        let code = |x: f32| thresholds.partition_point(|&t| t <= x) as u8;
+        let start =
+            (0..TONE_BINS).map(|k| if scale > 0.0 { code((k as f32 - 1.0).max(0.0) / scale) } else { 0 }).collect();
+        ToneMap { exposure, thresholds, scale, top, top_code, start }
+    }
+
+    /// The image's 8-bit RGB bytes, row by row.
+    pub fn bytes(&self, img: &Image) -> Vec<u8> {
+        let mut out = vec![0u8; img.data.len() * 3];
+        for (o, p) in out.chunks_exact_mut(3).zip(&img.data) {
+            o[0] = self.map(p[0]);
+            o[1] = self.map(p[1]);
+            o[2] = self.map(p[2]);
+        }
+        out
+    }
+
+    /// `tone_map(linear, exposure)`.
+    #[inline]
+    pub fn map(&self, linear: f32) -> u8 {
+        if !(linear.is_finite() && linear >= 0.0) {
+            return tone_map(linear, self.exposure);
+        }
+        if linear >= self.top {
+            return self.top_code;
+        }
+        let k = ((linear * self.scale) as usize).min(TONE_BINS - 1);
+        let mut c = self.start[k];
+        while c < self.top_code && self.thresholds[c as usize] <= linear {
+            c += 1;
+        }
+        c
+    }
+}
+
 /// Writes `img` as an 8-bit sRGB PNG through [`tone_map`] (exposure scale
 /// `2^exposure`, clamp, sRGB; no Reinhard or other compression), atomically.
 pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<(), ImageError> {
@@ -209,7 +295,7 @@ pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<(), ImageErr
     if !exposure.is_finite() {
         return Err(ImageError::Exposure(exposure));
     }
-    let bytes: Vec<u8> = img.data.iter().flat_map(|p| p.map(|v| tone_map(v, exposure))).collect();
+    let bytes = ToneMap::new(exposure).bytes(img);
     write_atomically(path, |w| {
         image::codecs::png::PngEncoder::new(w)
             .write_image(&bytes, img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
@@ -226,7 +312,7 @@ pub fn encode_png(img: &Image, exposure: f32) -> Result<Vec<u8>, ImageError> {
     if !exposure.is_finite() {
         return Err(ImageError::Exposure(exposure));
     }
-    let bytes: Vec<u8> = img.data.iter().flat_map(|p| p.map(|v| tone_map(v, exposure))).collect();
+    let bytes = ToneMap::new(exposure).bytes(img);
     let mut out = Vec::with_capacity(bytes.len() / 2);
     image::codecs::png::PngEncoder::new_with_quality(
         &mut out,
@@ -267,6 +353,23 @@ mod tests {
     fn ramp(w: usize, h: usize) -> Image {
         let data = (0..w * h).map(|n| [n as f32, -(n as f32) * 0.5, 1.0e-3 * n as f32 + 0.25]).collect();
         Image { width: w, height: h, data }
+    }
+
+    #[test]
+    fn the_threshold_tone_map_equals_tone_map_everywhere() {
+        // Every 997th float bit pattern over the non-negative floats, every
+        // float of [0, 1] near the sRGB break and the codes' edges (dense),
+        // and the special values; at exposures that scale up, down and out of range.
+        let mut xs: Vec<f32> = (0..=f32::MAX.to_bits()).step_by(997).map(f32::from_bits).collect();
+        xs.extend((0..200_000).map(|i| i as f32 / 150_000.0));
+        xs.extend((0u32..20_000).map(|i| f32::from_bits(0.003_130_8f32.to_bits() - 10_000 + i)));
+        xs.extend([0.0, -0.0, -1.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, f32::MAX]);
+        for exposure in [-200.0, -10.0, -1.0, 0.0, 0.5, 3.0, 20.0, 200.0] {
+            let tm = ToneMap::new(exposure);
+            for &x in &xs {
+                assert_eq!(tm.map(x), tone_map(x, exposure), "x {x:e} ({:#x}), exposure {exposure}", x.to_bits());
+            }
+        }
     }
 
     #[test]
