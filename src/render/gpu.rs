@@ -429,16 +429,7 @@ impl Renderer {
                 storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
                 storage(2, S::COMPUTE, true),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 3,
-                    visibility: S::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
+                uniform(3, S::COMPUTE),
                 storage(4, S::COMPUTE, false),
                 storage(5, S::COMPUTE, true),
             ],
@@ -490,16 +481,7 @@ impl Renderer {
             &[
                 storage(0, S::COMPUTE, true),
                 storage(1, S::COMPUTE, true),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 2,
-                    visibility: S::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
+                uniform(2, S::COMPUTE),
                 storage(3, S::COMPUTE, true),
             ],
         );
