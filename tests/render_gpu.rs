@@ -61,6 +61,8 @@ struct Compared {
     covered: usize,
     mean: f64,
     cpu: Image,
+    /// Whether the GPU read the weights from uniform buffers.
+    weights_uniform: bool,
 }
 
 /// Renders on both and compares over the pixels both see alike.
@@ -73,9 +75,10 @@ fn compare(gpu: &Gpu, material: Compressed, params: FrameParams) -> Compared {
             let r = Renderer::new(&ctx.device).unwrap();
             let m = r.upload_material(ctx, &material).unwrap();
             let o = r.upload_object(ctx, object()).unwrap();
-            r.render(ctx, &m, &o, &p2, true).unwrap()
+            (r.render(ctx, &m, &o, &p2, true).unwrap(), m.weights_in_uniforms())
         })
         .unwrap();
+    let (frame, weights_uniform) = frame;
     let tri = frame.triangle.unwrap();
     let (mut num, mut den, mut pixels, mut mismatched, mut covered, mut sum) = (0.0, 0.0, 0, 0, 0, 0.0);
     for p in 0..tri.len() {
@@ -110,6 +113,7 @@ fn compare(gpu: &Gpu, material: Compressed, params: FrameParams) -> Compared {
         covered,
         mean: sum / (3 * pixels.max(1)) as f64,
         cpu: cpu.image,
+        weights_uniform,
     }
 }
 
@@ -143,6 +147,10 @@ fn local_mode_matches_the_cpu_in_every_format() {
         params.lights.push(DirectionalLight { direction: DVec3::new(-0.8, 0.3, -0.2), irradiance: [0.2, 0.3, 0.5] });
         let c = compare(&gpu, compressed(quant), params);
         check(&format!("local {quant:?}"), &c);
+        // k = 8 in three channels: two blocks of four terms, so the weights
+        // fit the uniform buffers in one- and two-word formats, and f32
+        // takes the storage-buffer path; both are checked.
+        assert_eq!(c.weights_uniform, quant != Quant::Fixed(Format::F32), "{quant:?}");
     }
 }
 

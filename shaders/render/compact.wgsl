@@ -1,7 +1,8 @@
 // Compaction pass of the SRTF renderer, between the visibility pass and the
 // shading pass: lists the covered pixels so that the shading pass
 // (`resolve.wgsl`, dispatched indirectly over the list) runs one invocation
-// per covered pixel, and writes the background's zeros itself. llvmpipe
+// per covered pixel (the visibility pass cleared the frame: a tiled clear
+// costs a fraction of this pass's scattered stores of zeros). llvmpipe
 // runs a shader in 8-lane SIMD groups and executes both sides of a branch
 // that differs between lanes, so an early return on background pixels saved
 // nothing: every pixel of the frame paid for the whole shading.
@@ -10,7 +11,6 @@
 @group(0) @binding(0) var<storage, read> frame: Frame;
 @group(0) @binding(1) var vis_triangle: texture_2d<u32>;
 @group(0) @binding(2) var<storage, read_write> covered: CoveredList;
-@group(0) @binding(3) var output: texture_storage_2d<rgba32float, write>;
 
 @compute @workgroup_size(8, 8, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
@@ -18,7 +18,6 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
         return;
     }
     if textureLoad(vis_triangle, id.xy, 0).x == 0u {
-        textureStore(output, id.xy, vec4<f32>(0.0));
         return;
     }
     let i = atomicAdd(&covered.count, 1u);

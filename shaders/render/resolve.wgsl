@@ -36,6 +36,26 @@
 const PARAMS_UNIFORM_ENTRIES: u32 = 4096u;
 @group(1) @binding(2) var<uniform> layer_params_u: array<vec4<f32>, PARAMS_UNIFORM_ENTRIES>;
 @group(1) @binding(3) var<storage, read> layer_params_s: array<vec4<f32>>;
+// The weights' codes in uniform buffers, where they fit (`WEIGHTS_UNIFORM`;
+// the codes buffer holds them otherwise). They are a small array (views x
+// terms x lights, no texels) read by every view tap at every light tap, the
+// bulk of a pixel's loads in local mode; on llvmpipe a storage-buffer load
+// is a loop over the lanes with a bounds check per lane, a uniform load a
+// plain gather. A view's weights come in blocks of four terms, each
+// `WEIGHT_CHANNELS` RGBA layers (`slot`s: layer `q = p * WEIGHT_CHANNELS +
+// slot` of block p). Entry `v * LIGHT_N^2 + l` of buffer `slot` holds the
+// codes of view v at light sample l for every block, block p in components
+// `p * words` on (`words` per RGBA texel of the format; so at most
+// `4 / words` blocks). The slot is a constant where the shader asks for it,
+// so the buffer is chosen at compile time. Unused bindings hold a
+// placeholder.
+const WEIGHT_UNIFORM_ENTRIES: u32 = 4096u;
+@group(1) @binding(4) var<uniform> weights_u0: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
+@group(1) @binding(5) var<uniform> weights_u1: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
+@group(1) @binding(6) var<uniform> weights_u2: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
+@group(1) @binding(7) var<uniform> weights_u3: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
+@group(1) @binding(8) var<uniform> weights_u4: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
+@group(1) @binding(9) var<uniform> weights_u5: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
 
 // Taps of the bilinear lookups between sampled directions: 4 (bilinear,
 // the formulas of `srtf::compress::eval`) or 1 (the sample of largest
@@ -86,6 +106,8 @@ override PARAMS_CORE: u32 = 0u;
 override VIEW_BLOCK: u32 = 1u;
 // Whether the scales and offsets are in `layer_params_u`.
 override PARAMS_UNIFORM: bool = false;
+// Whether the weights' codes are in `weights_u*`.
+override WEIGHTS_UNIFORM: bool = false;
 
 fn nearest(l: Lookup) -> Lookup {
     var best = 0u;
@@ -102,8 +124,11 @@ fn nearest(l: Lookup) -> Lookup {
 const MAX_SCALARS: u32 = 96u;
 
 // The RGBA texel `t` (codes, before scale and offset) of array `a` (0 maps,
-// 1 weights, 2 shell SH, 3 core), decoded as the hardware would a texture
-// of its format.
+// 1 weights, 2 shell SH, 3 core). A unorm code comes as its integer: its
+// 1 / (2^bits - 1) is folded into the array's scales at upload, since
+// llvmpipe turns `unpack4x8unorm` into a division per value (`vdivps`
+// was 8 % of the shading pass's samples under perf); f16 and f32 decode
+// as the hardware would.
 fn fetch(a: u32, t: u32) -> vec4<f32> {
     var f = FMT_MAPS;
     var base = CODE_BASE_MAPS;
@@ -117,23 +142,90 @@ fn fetch(a: u32, t: u32) -> vec4<f32> {
         f = FMT_CORE;
         base = CODE_BASE_CORE;
     }
+    let n = words(f);
+    let b = base + n * t;
+    var w = vec4<u32>(codes[b], 0u, 0u, 0u);
+    if n > 1u {
+        w.y = codes[b + 1u];
+    }
+    if n > 2u {
+        w.z = codes[b + 2u];
+        w.w = codes[b + 3u];
+    }
+    return decode(f, w);
+}
+
+// Words per RGBA texel of format `f`.
+fn words(f: u32) -> u32 {
+    if f == FMT_UNORM8 {
+        return 1u;
+    }
+    if f == FMT_UNORM16 || f == FMT_F16 {
+        return 2u;
+    }
+    return 4u;
+}
+
+// An RGBA texel of format `f` from its words (`words(f)` of them, first).
+fn decode(f: u32, w: vec4<u32>) -> vec4<f32> {
     switch f {
         case 0u: {
-            return unpack4x8unorm(codes[base + t]);
+            return vec4<f32>((vec4<u32>(w.x) >> vec4<u32>(0u, 8u, 16u, 24u)) & vec4<u32>(0xffu));
         }
         case 1u: {
-            let b = base + 2u * t;
-            return vec4<f32>(unpack2x16unorm(codes[b]), unpack2x16unorm(codes[b + 1u]));
+            return vec4<f32>((w.xxyy >> vec4<u32>(0u, 16u, 0u, 16u)) & vec4<u32>(0xffffu));
         }
         case 2u: {
-            let b = base + 2u * t;
-            return vec4<f32>(unpack2x16float(codes[b]), unpack2x16float(codes[b + 1u]));
+            return vec4<f32>(unpack2x16float(w.x), unpack2x16float(w.y));
         }
         default: {
-            let b = base + 4u * t;
-            return bitcast<vec4<f32>>(vec4<u32>(codes[b], codes[b + 1u], codes[b + 2u], codes[b + 3u]));
+            return bitcast<vec4<f32>>(w);
         }
     }
+}
+
+// Entry `e` of weight buffer `b` (a constant once the loops unroll).
+fn weight_entry(b: u32, e: u32) -> vec4<u32> {
+    switch b {
+        case 0u: {
+            return weights_u0[e];
+        }
+        case 1u: {
+            return weights_u1[e];
+        }
+        case 2u: {
+            return weights_u2[e];
+        }
+        case 3u: {
+            return weights_u3[e];
+        }
+        case 4u: {
+            return weights_u4[e];
+        }
+        default: {
+            return weights_u5[e];
+        }
+    }
+}
+
+// The weights' RGBA layer `p * WEIGHT_CHANNELS + slot` of view v at light
+// sample l (codes).
+fn fetch_weight(v: u32, p: u32, slot: u32, l: u32) -> vec4<f32> {
+    if !WEIGHTS_UNIFORM {
+        let wl = (WEIGHT_SCALARS + 3u) / 4u;
+        return fetch(1u, (v * wl + p * WEIGHT_CHANNELS + slot) * LIGHT_N * LIGHT_N + l);
+    }
+    let n = words(FMT_WEIGHTS);
+    let e = weight_entry(slot, v * LIGHT_N * LIGHT_N + l);
+    let c = p * n;
+    var w = vec4<u32>(e[c], 0u, 0u, 0u);
+    if n > 1u {
+        w.y = e[c + 1u];
+    }
+    if n > 2u {
+        w = e;
+    }
+    return decode(FMT_WEIGHTS, w);
 }
 
 // Scales and offsets of the four maps in RGBA layer `layer` of the array
@@ -177,20 +269,21 @@ fn dot_terms(a: mat4x3<f32>, b: mat4x3<f32>) -> vec3<f32> {
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
 }
 
-// RGBA layer q of view v's weights, interpolated between the light samples
-// of `ls`, then each map's scale and offset (affine per map, so the
-// bilinear sum commutes with it; `wsum` is the lookup's total weight).
-// Zero beyond the unit's layers.
-fn weight_layer(v: u32, q: u32, ls: Lookup, wsum: f32) -> vec4<f32> {
+// RGBA layer `q = p * WEIGHT_CHANNELS + slot` of view v's weights,
+// interpolated between the light samples of `ls`, then each map's scale and
+// offset (affine per map, so the bilinear sum commutes with it; `wsum` is
+// the lookup's total weight). Zero beyond the unit's layers.
+fn weight_layer(v: u32, p: u32, slot: u32, ls: Lookup, wsum: f32) -> vec4<f32> {
     let wl = (WEIGHT_SCALARS + 3u) / 4u;
+    let q = p * WEIGHT_CHANNELS + slot;
     if q >= wl {
         return vec4<f32>(0.0);
     }
-    let layer = (v * wl + q) * LIGHT_N * LIGHT_N;
-    var acc = ls.weights.x * fetch(1u, layer + ls.samples.x);
+    var acc = ls.weights.x * fetch_weight(v, p, slot, ls.samples.x);
     if LIGHT_TAPS == 4u {
-        acc += ls.weights.y * fetch(1u, layer + ls.samples.y) + ls.weights.z * fetch(1u, layer + ls.samples.z)
-            + ls.weights.w * fetch(1u, layer + ls.samples.w);
+        acc += ls.weights.y * fetch_weight(v, p, slot, ls.samples.y)
+            + ls.weights.z * fetch_weight(v, p, slot, ls.samples.z)
+            + ls.weights.w * fetch_weight(v, p, slot, ls.samples.w);
     }
     return offsets(PARAMS_WEIGHTS, v * wl + q) * wsum + scales(PARAMS_WEIGHTS, v * wl + q) * acc;
 }
@@ -215,13 +308,12 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
     let g = (v / VIEW_N / VIEW_BLOCK) * per_side + (v % VIEW_N) / VIEW_BLOCK;
     var out = vec3<f32>(0.0);
     for (var p = 0u; p < (TERMS + 3u) / 4u; p++) {
-        let wq = p * WEIGHT_CHANNELS;
-        let w0 = weight_layer(v, wq, ls, wsum);
+        let w0 = weight_layer(v, p, 0u, ls, wsum);
         var w1 = vec4<f32>(0.0);
         var w2 = vec4<f32>(0.0);
         if WEIGHT_CHANNELS == 3u {
-            w1 = weight_layer(v, wq + 1u, ls, wsum);
-            w2 = weight_layer(v, wq + 2u, ls, wsum);
+            w1 = weight_layer(v, p, 1u, ls, wsum);
+            w2 = weight_layer(v, p, 2u, ls, wsum);
         }
         let mq = p * MAP_CHANNELS;
         let e0 = map_layer(g, mq, texel);
@@ -274,8 +366,8 @@ fn lit(l: u32, p: vec3<f32>, n_geom: vec3<f32>) -> bool {
     return q.z - s.half.y / s.forward.w <= depth;
 }
 
-// One invocation per covered pixel of `covered` (background pixels are
-// written by `compact.wgsl`).
+// One invocation per covered pixel of `covered` (the visibility pass
+// cleared the background).
 @compute @workgroup_size(COVERED_GROUP, 1, 1)
 fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if gid.x >= covered.count {

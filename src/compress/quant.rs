@@ -54,7 +54,7 @@ impl Format {
     }
 
     /// The largest code of a unorm format (`None` for floats).
-    fn unorm_max(self) -> Option<f32> {
+    pub fn unorm_max(self) -> Option<f32> {
         match self {
             Format::Unorm8 => Some(255.0),
             Format::Unorm16 => Some(65535.0),

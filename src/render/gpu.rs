@@ -14,8 +14,8 @@
 //!   dots the vertex's coefficients with the frame's lighting; (2) in local
 //!   mode with shadows, a depth-only pass per light into a shadow-map array
 //!   layer; (3) a visibility pass (`raster.wgsl`) writes the triangle and
-//!   barycentrics per pixel; (4) a compute pass (`compact.wgsl`) lists the
-//!   covered pixels and writes the background's zeros; (5) a compute pass
+//!   barycentrics per pixel and clears the frame; (4) a compute pass
+//!   (`compact.wgsl`) lists the covered pixels; (5) a compute pass
 //!   (`resolve.wgsl`), dispatched indirectly over that list, shades each
 //!   covered pixel once (deferred shading) into an `Rgba32Float` storage
 //!   texture, which is copied to a staging buffer with 256-byte-aligned rows
@@ -34,16 +34,25 @@
 //!   hemisphere map is not a texture's bilinear filter), so no fetch needs
 //!   the sampler; on Mesa's software rasteriser a texture fetch costs many
 //!   times a buffer load. The shader decodes unorm8 / unorm16 / f16 / f32
-//!   codes itself and applies each map's scale and offset.
+//!   codes itself and applies each map's scale and offset (a unorm array's
+//!   `1 / max code` folded into its scales here at upload: llvmpipe turns
+//!   `unpack4x8unorm` into divisions).
 //! - Targets (visibility, depth, output, staging) are kept per frame size
-//!   and reused.
-//! - **Why no uniform buffers.** Mesa's software driver specialises a
-//!   shader for the values of uniforms that steer its control flow and
-//!   compiles a new variant when they change: with the frame's parameters
-//!   in a uniform buffer, every new camera cost a 1.8 s compile (measured
-//!   with `srtf bench render --orbit-deg 5` and the shader cache off). Every
-//!   parameter therefore sits in a read-only storage buffer, which it does
-//!   not specialise on.
+//!   and reused; the visibility pass clears the output, so the background
+//!   costs no per-pixel store.
+//! - **Which buffers.** On llvmpipe a storage-buffer load whose index
+//!   differs between lanes is a loop over the 8 lanes with a bounds check
+//!   and a branch per lane (about 15 instructions a lane, seen in the JIT's
+//!   code under `perf`); a uniform-buffer load is a plain gather. So what
+//!   fits 64 KiB and is read by every pixel sits in uniform buffers: the
+//!   camera and lights, the per-layer scales and offsets, and the local
+//!   shell's weights (texel-independent, 96 of a pixel's ~110 code loads at
+//!   the defaults; [`GpuMaterial::weights_in_uniforms`]). But a uniform
+//!   that steers control flow makes Mesa specialise the shader on its
+//!   values and compile a variant per value (a 1.8 s compile per new camera
+//!   when the frame's counts were uniforms, measured with `srtf bench
+//!   render --orbit-deg 5` and the shader cache off): what steers the loops
+//!   and branches is read from the frame's storage-buffer copy.
 
 use std::sync::Mutex;
 use std::time::Instant;
@@ -144,7 +153,18 @@ pub struct GpuMaterial {
     texels: [usize; 2],
     /// Bytes uploaded: packed arrays, per-layer scales and offsets.
     pub bytes: u64,
+    weights_uniform: bool,
     _buffers: Vec<wgpu::Buffer>,
+}
+
+impl GpuMaterial {
+    /// Whether the local shell's weights sit in uniform buffers (they fit:
+    /// at most 4096 (view, light) pairs and four terms' codes per 16 bytes
+    /// and colour channel, as at the defaults) rather than with the other
+    /// codes in a storage buffer.
+    pub fn weights_in_uniforms(&self) -> bool {
+        self.weights_uniform
+    }
 }
 
 /// An object resident on the GPU.
@@ -275,10 +295,10 @@ pub struct Skip {
 
 /// What a shading pipeline is specialised for: `resolve.wgsl`'s override
 /// constants, in the order of [`LAYOUT_CONSTANTS`].
-type MaterialLayout = [u32; 25];
+type MaterialLayout = [u32; 26];
 
 /// The names of `resolve.wgsl`'s material-layout override constants.
-const LAYOUT_CONSTANTS: [&str; 25] = [
+const LAYOUT_CONSTANTS: [&str; 26] = [
     "TEXELS_X",
     "TEXELS_Y",
     "VIEW_N",
@@ -304,11 +324,46 @@ const LAYOUT_CONSTANTS: [&str; 25] = [
     "PARAMS_CORE",
     "VIEW_BLOCK",
     "PARAMS_UNIFORM",
+    "WEIGHTS_UNIFORM",
 ];
 
 /// Entries (vec4) of the material's parameters a uniform buffer holds
 /// (`PARAMS_UNIFORM_ENTRIES` in `resolve.wgsl`: 64 KiB, wgpu's default limit).
 const PARAMS_UNIFORM_ENTRIES: usize = 4096;
+
+/// Entries (vec4 of u32) of each of the weights' uniform buffers, and how
+/// many there are (`WEIGHT_UNIFORM_ENTRIES` and `weights_u0..5` in
+/// `resolve.wgsl`).
+const WEIGHT_UNIFORM_ENTRIES: usize = 4096;
+const WEIGHT_UNIFORM_BUFFERS: usize = 6;
+
+/// The weights' codes as `resolve.wgsl` reads them from uniform buffers
+/// (see `weights_u0` there: buffer `slot` holds layers `p * channels +
+/// slot`, block p in an entry's components `p * words` on), or `None` where
+/// they do not fit: more than [`WEIGHT_UNIFORM_ENTRIES`] (view, light) pairs
+/// or more blocks of four terms than an entry holds.
+fn weight_uniforms(w: &crate::compress::quant::Packed, channels: usize) -> Option<Vec<Vec<[u32; 4]>>> {
+    let words = w.format.bytes();
+    let (views, layers, lights) = (w.shape.units, w.shape.layers_per_unit(), w.shape.len());
+    let blocks = layers.div_ceil(channels);
+    if views * lights > WEIGHT_UNIFORM_ENTRIES || blocks * words > 4 || channels > WEIGHT_UNIFORM_BUFFERS {
+        return None;
+    }
+    let word = |i: usize| u32::from_le_bytes(w.texels[4 * i..4 * i + 4].try_into().expect("4 bytes"));
+    let mut out = vec![vec![[0u32; 4]; WEIGHT_UNIFORM_ENTRIES]; channels];
+    for v in 0..views {
+        for q in 0..layers {
+            let (p, slot) = (q / channels, q % channels);
+            for l in 0..lights {
+                let texel = (v * layers + q) * lights + l;
+                for c in 0..words {
+                    out[slot][v * lights + l][p * words + c] = word(texel * words + c);
+                }
+            }
+        }
+    }
+    Some(out)
+}
 
 /// The pipelines, built once per device (the shading pass once per material
 /// layout); frames of any size and object.
@@ -390,6 +445,7 @@ const LIGHTING_ENTRIES: usize = MAX_LIGHTS * 64;
 const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+const OUTPUT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 
 impl Renderer {
     /// Compiles the shaders and builds the pipelines (bilinear lookups).
@@ -464,16 +520,6 @@ impl Renderer {
                 storage(0, S::COMPUTE, true),
                 texture(1, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 storage(2, S::COMPUTE, false),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 3,
-                    visibility: S::COMPUTE,
-                    ty: wgpu::BindingType::StorageTexture {
-                        access: wgpu::StorageTextureAccess::WriteOnly,
-                        format: wgpu::TextureFormat::Rgba32Float,
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                    },
-                    count: None,
-                },
             ],
         );
         let material_layout = layout(
@@ -483,6 +529,12 @@ impl Renderer {
                 storage(1, S::COMPUTE, true),
                 uniform(2, S::COMPUTE),
                 storage(3, S::COMPUTE, true),
+                uniform(4, S::COMPUTE),
+                uniform(5, S::COMPUTE),
+                uniform(6, S::COMPUTE),
+                uniform(7, S::COMPUTE),
+                uniform(8, S::COMPUTE),
+                uniform(9, S::COMPUTE),
             ],
         );
         let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
@@ -524,6 +576,14 @@ impl Renderer {
                         write_mask: wgpu::ColorWrites::ALL,
                     }),
                     Some(wgpu::ColorTargetState { format: VIS_BARY, blend: None, write_mask: wgpu::ColorWrites::ALL }),
+                    // The frame: cleared by the pass (the background's
+                    // zeros, a tiled clear on the rasteriser's threads), not
+                    // written by the fragment shader.
+                    Some(wgpu::ColorTargetState {
+                        format: OUTPUT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::empty(),
+                    }),
                 ],
             }),
             multiview_mask: None,
@@ -622,30 +682,37 @@ impl Renderer {
             return Err(invalid("material", "array shapes do not match the material's grid"));
         }
         // Per RGBA layer of each array: its four maps' scales, then their
-        // offsets (the same numbers as the asset's (scale, offset) pairs,
-        // arranged so that one load serves a layer).
+        // offsets (the asset's (scale, offset) pairs, arranged so that one
+        // load serves a layer; a unorm array's scales divided by its largest
+        // code, which `resolve.wgsl` reads as an integer).
         let arrays = [&m.maps, &m.weights, &m.sh, &m.core];
         let mut layer_params: Vec<[f32; 4]> = Vec::new();
         let mut param_base = [0u32; 4];
         for (i, a) in arrays.iter().enumerate() {
             param_base[i] = layer_params.len() as u32;
             let (sc, lpu) = (a.shape.scalars, a.shape.layers_per_unit());
+            let per_code = 1.0 / a.format.unorm_max().unwrap_or(1.0);
             for unit in 0..a.shape.units {
                 for q in 0..lpu {
                     let lane = |v: &[f32], l: usize| {
                         let s = q * 4 + l;
                         if s < sc { v[unit * sc + s] } else { 0.0 }
                     };
-                    layer_params.push(std::array::from_fn(|l| lane(&a.scale, l)));
+                    layer_params.push(std::array::from_fn(|l| lane(&a.scale, l) * per_code));
                     layer_params.push(std::array::from_fn(|l| lane(&a.offset, l)));
                 }
             }
         }
-        // The four arrays' codes in one buffer (each a whole number of words).
+        // The four arrays' codes in one buffer (each a whole number of
+        // words), but for the weights where they fit uniform buffers.
+        let weight_ubos = weight_uniforms(&m.weights, wc);
         let mut codes: Vec<u8> = Vec::new();
         let mut code_base = [0u32; 4];
         for (i, a) in arrays.iter().enumerate() {
             code_base[i] = (codes.len() / 4) as u32;
+            if i == 1 && weight_ubos.is_some() {
+                continue;
+            }
             codes.extend_from_slice(&a.texels);
             codes.resize(codes.len().next_multiple_of(4), 0);
         }
@@ -685,6 +752,7 @@ impl Renderer {
             param_base[3],
             m.view_block.clamp(1, m.view_n.max(1)) as u32,
             u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
+            u32::from(weight_ubos.is_some()),
         ];
         let resolve = self.resolve_pipeline(device, layout);
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -722,24 +790,54 @@ impl Renderer {
         };
         let (uniform_params, storage_params) =
             if in_uniform { (&params_buf, &placeholder) } else { (&placeholder, &params_buf) };
+        let mut weight_bufs: Vec<wgpu::Buffer> = weight_ubos
+            .iter()
+            .flatten()
+            .map(|b| {
+                device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("material weights"),
+                    contents: bytemuck::cast_slice(b),
+                    usage: wgpu::BufferUsages::UNIFORM,
+                })
+            })
+            .collect();
+        if weight_bufs.len() < WEIGHT_UNIFORM_BUFFERS {
+            // One placeholder serves every unused binding.
+            weight_bufs.push(device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("material weights placeholder"),
+                size: (WEIGHT_UNIFORM_ENTRIES * 16) as u64,
+                usage: wgpu::BufferUsages::UNIFORM,
+                mapped_at_creation: false,
+            }));
+        }
+        let mut resources = vec![
+            ubuf.as_entire_binding(),
+            codes_buf.as_entire_binding(),
+            uniform_params.as_entire_binding(),
+            storage_params.as_entire_binding(),
+        ];
+        let last = weight_bufs.len() - 1;
+        resources.extend((0..WEIGHT_UNIFORM_BUFFERS).map(|b| weight_bufs[b.min(last)].as_entire_binding()));
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf material"),
             layout: &self.material_layout,
-            entries: &entries(&[
-                ubuf.as_entire_binding(),
-                codes_buf.as_entire_binding(),
-                uniform_params.as_entire_binding(),
-                storage_params.as_entire_binding(),
-            ]),
+            entries: &entries(&resources),
         });
         // What the GPU holds: the packed codes, the per-layer scales and
         // offsets (the asset's 8 bytes per map, padded to whole layers: the
         // core's 3 maps take a 4-lane layer; a uniform buffer is padded to
         // its fixed 64 KiB, and the placeholder counts too). A view's group
-        // is computed from the view block (`VIEW_BLOCK`).
-        let bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>() + params_buf.size() + placeholder.size();
-        let buffers = vec![codes_buf, ubuf, params_buf, placeholder];
-        Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, _buffers: buffers })
+        // is computed from the view block (`VIEW_BLOCK`). The weights in
+        // uniform buffers take whole 64 KiB buffers, and their placeholder
+        // counts too.
+        let codes_bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>();
+        let weight_bytes: u64 = weight_bufs.iter().map(wgpu::Buffer::size).sum();
+        let weight_codes = if weight_ubos.is_some() { m.weights.texels.len() as u64 } else { 0 };
+        let bytes = codes_bytes - weight_codes + weight_bytes + params_buf.size() + placeholder.size();
+        let mut buffers = vec![codes_buf, ubuf, params_buf, placeholder];
+        buffers.extend(weight_bufs);
+        let weights_uniform = weight_ubos.is_some();
+        Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, weights_uniform, _buffers: buffers })
     }
 
     /// Uploads an object; it stays resident while the handle lives.
@@ -843,7 +941,8 @@ impl Renderer {
             tex("srtf visibility triangle", VIS_TRIANGLE, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING | U::COPY_SRC);
         let bary = tex("srtf visibility barycentrics", VIS_BARY, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING);
         let depth = tex("srtf depth", DEPTH, U::RENDER_ATTACHMENT);
-        let output = tex("srtf frame", wgpu::TextureFormat::Rgba32Float, U::STORAGE_BINDING | U::COPY_SRC);
+        // A render attachment too: the visibility pass clears it.
+        let output = tex("srtf frame", OUTPUT, U::STORAGE_BINDING | U::COPY_SRC | U::RENDER_ATTACHMENT);
         let readback = Readback::new(device, width, height, FrameFormat::Rgba32Float)?;
         let triangle_readback = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("srtf triangle readback"),
@@ -1119,7 +1218,8 @@ impl Renderer {
                 pass.draw(0..draw, 0..1);
             }
         }
-        // (3) visibility.
+        // (3) visibility, clearing the frame.
+        let out_view = targets.output.create_view(&Default::default());
         {
             let tri_view = targets.triangle.create_view(&Default::default());
             let bary_view = targets.bary.create_view(&Default::default());
@@ -1145,6 +1245,15 @@ impl Renderer {
                             store: wgpu::StoreOp::Store,
                         },
                     }),
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: &out_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }),
                 ],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &depth_view,
@@ -1161,9 +1270,8 @@ impl Renderer {
                 pass.draw(0..draw, 0..1);
             }
         }
-        // (4) the covered pixels, and the background's zeros.
+        // (4) the covered pixels.
         let tri_view = targets.triangle.create_view(&Default::default());
-        let out_view = targets.output.create_view(&Default::default());
         ctx.queue.write_buffer(&targets.covered, 0, bytemuck::cast_slice(&[0u32, 1, 1, 0]));
         if !skip.compact {
             let compact_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -1173,7 +1281,6 @@ impl Renderer {
                     frame_buf.as_entire_binding(),
                     wgpu::BindingResource::TextureView(&tri_view),
                     targets.covered.as_entire_binding(),
-                    wgpu::BindingResource::TextureView(&out_view),
                 ]),
             });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
