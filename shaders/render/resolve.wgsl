@@ -184,26 +184,27 @@ fn decode(f: u32, w: vec4<u32>) -> vec4<f32> {
     }
 }
 
-// Entry `e` of weight buffer `b` (a constant once the loops unroll).
-fn weight_entry(b: u32, e: u32) -> vec4<u32> {
+// Word c of entry e of weight buffer b (b a constant where it is called):
+// one word, not the entry's four (llvmpipe gathers what is loaded).
+fn weight_word(b: u32, e: u32, c: u32) -> u32 {
     switch b {
         case 0u: {
-            return weights_u0[e];
+            return weights_u0[e][c];
         }
         case 1u: {
-            return weights_u1[e];
+            return weights_u1[e][c];
         }
         case 2u: {
-            return weights_u2[e];
+            return weights_u2[e][c];
         }
         case 3u: {
-            return weights_u3[e];
+            return weights_u3[e][c];
         }
         case 4u: {
-            return weights_u4[e];
+            return weights_u4[e][c];
         }
         default: {
-            return weights_u5[e];
+            return weights_u5[e][c];
         }
     }
 }
@@ -216,14 +217,15 @@ fn fetch_weight(v: u32, p: u32, slot: u32, l: u32) -> vec4<f32> {
         return fetch(1u, (v * wl + p * WEIGHT_CHANNELS + slot) * LIGHT_N * LIGHT_N + l);
     }
     let n = words(FMT_WEIGHTS);
-    let e = weight_entry(slot, v * LIGHT_N * LIGHT_N + l);
+    let e = v * LIGHT_N * LIGHT_N + l;
     let c = p * n;
-    var w = vec4<u32>(e[c], 0u, 0u, 0u);
+    var w = vec4<u32>(weight_word(slot, e, c), 0u, 0u, 0u);
     if n > 1u {
-        w.y = e[c + 1u];
+        w.y = weight_word(slot, e, c + 1u);
     }
     if n > 2u {
-        w = e;
+        w.z = weight_word(slot, e, c + 2u);
+        w.w = weight_word(slot, e, c + 3u);
     }
     return decode(FMT_WEIGHTS, w);
 }
