@@ -1,19 +1,16 @@
 // Visibility pass of the SRTF renderer: rasterises the object's triangles
-// (a non-indexed draw of 3 x triangles vertices, each fetching its corner
-// from the storage buffers) and writes, per pixel, the front-facing triangle
+// (a non-indexed draw of 3 x triangles vertices from the corner positions'
+// vertex buffer, `GpuObject::corners`) and writes, per pixel, the front-facing triangle
 // seen (its index + 1; 0 is background or a back face, as the CPU renderers'
 // rays see it) and the perspective-correct barycentrics (b1, b2). Shading is
 // deferred to `resolve.wgsl`, so each covered pixel is shaded once.
 #import shared/render.wgsl
 
-@group(0) @binding(0) var<storage, read> frame: Frame;
-@group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
-@group(0) @binding(2) var<storage, read> indices: array<u32>;
-// The same frame as a uniform, for the camera and the lights: on llvmpipe
-// a uniform load is one load for all lanes, a storage load a loop over them.
+// The frame as a uniform, for the camera and the lights: on llvmpipe a
+// uniform load is one load for all lanes, a storage load a loop over them.
 // (Nothing here steers control flow: llvmpipe compiles a variant of a
 // shader per value of a uniform that does.)
-@group(0) @binding(3) var<uniform> frame_u: Frame;
+@group(0) @binding(0) var<uniform> frame_u: Frame;
 
 struct VsOut {
     @builtin(position) clip: vec4<f32>,
@@ -22,9 +19,9 @@ struct VsOut {
 }
 
 @vertex
-fn vs_main(@builtin(vertex_index) vi: u32) -> VsOut {
+fn vs_main(@builtin(vertex_index) vi: u32, @location(0) position: vec4<f32>) -> VsOut {
     let corner = vi % 3u;
-    let p = vertices[indices[vi]].position.xyz;
+    let p = position.xyz;
     var out: VsOut;
     out.clip = camera_clip(frame_u.camera, p);
     out.triangle = vi / 3u + 1u;
@@ -53,7 +50,6 @@ struct ShadowPass {
 @group(1) @binding(0) var<uniform> shadow_pass: ShadowPass;
 
 @vertex
-fn vs_shadow(@builtin(vertex_index) vi: u32) -> @builtin(position) vec4<f32> {
-    let p = vertices[indices[vi]].position.xyz;
-    return shadow_clip(frame_u.lights[shadow_pass.light.x].shadow, p);
+fn vs_shadow(@location(0) position: vec4<f32>) -> @builtin(position) vec4<f32> {
+    return shadow_clip(frame_u.lights[shadow_pass.light.x].shadow, position.xyz);
 }

@@ -172,6 +172,9 @@ impl GpuMaterial {
 pub struct GpuObject {
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
+    /// Each triangle's three corner positions in draw order, the vertex
+    /// buffer of the (non-indexed) visibility and shadow draws.
+    corners: wgpu::Buffer,
     core_sh: wgpu::Buffer,
     transfer: wgpu::Buffer,
     transfer_dims: wgpu::Buffer,
@@ -183,7 +186,8 @@ pub struct GpuObject {
     transfer_bands: usize,
     centre: DVec3,
     radius: f64,
-    /// Bytes uploaded (mesh, coefficients, matrices, the per-vertex shading buffer).
+    /// Bytes uploaded (mesh, corner positions, coefficients, matrices, the
+    /// per-vertex shading buffer).
     pub bytes: u64,
     /// Unique among the objects of a process (the shadow maps' cache key).
     id: u64,
@@ -469,15 +473,7 @@ impl Renderer {
             },
             count: None,
         };
-        let raster_layout = layout(
-            "srtf raster",
-            &[
-                storage(0, S::VERTEX, true),
-                storage(1, S::VERTEX, true),
-                storage(2, S::VERTEX, true),
-                uniform(3, S::VERTEX),
-            ],
-        );
+        let raster_layout = layout("srtf raster", &[uniform(0, S::VERTEX)]);
         let shadow_layout = layout("srtf shadow pass", &[uniform(0, S::VERTEX)]);
         let vertex_layout = layout(
             "srtf vertex pass",
@@ -553,6 +549,16 @@ impl Renderer {
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         };
+        // The corner positions (`GpuObject::corners`).
+        let corners = [Some(wgpu::VertexBufferLayout {
+            array_stride: 16,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &[wgpu::VertexAttribute {
+                format: wgpu::VertexFormat::Float32x4,
+                offset: 0,
+                shader_location: 0,
+            }],
+        })];
         let raster = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("srtf visibility"),
             layout: Some(&pipeline_layout("srtf visibility", &[&raster_layout])),
@@ -560,7 +566,7 @@ impl Renderer {
                 module: &raster_module,
                 entry_point: Some("vs_main"),
                 compilation_options: Default::default(),
-                buffers: &[],
+                buffers: &corners,
             },
             primitive: wgpu::PrimitiveState::default(),
             depth_stencil: Some(depth_state(DEPTH)),
@@ -596,7 +602,7 @@ impl Renderer {
                 module: &raster_module,
                 entry_point: Some("vs_shadow"),
                 compilation_options: Default::default(),
-                buffers: &[],
+                buffers: &corners,
             },
             primitive: wgpu::PrimitiveState::default(),
             depth_stencil: Some(depth_state(DEPTH)),
@@ -878,6 +884,16 @@ impl Renderer {
         let none = wgpu::BufferUsages::empty();
         let vb = storage_buffer(device, "srtf vertices", bytemuck::cast_slice(&vertices), none);
         let ib = storage_buffer(device, "srtf indices", bytemuck::cast_slice(&indices), none);
+        // The draws' vertex buffer: read by the fixed-function vertex fetch,
+        // which on llvmpipe copies a linear stream, where a fetch through
+        // `indices` from a storage buffer is two per-lane loops in the vertex
+        // stage, which runs on one thread.
+        let corner_positions: Vec<[f32; 4]> = indices.iter().map(|&i| vertices[i as usize].position).collect();
+        let corners = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf corners"),
+            contents: bytemuck::cast_slice(&corner_positions),
+            usage: wgpu::BufferUsages::VERTEX,
+        });
         let cb_buf = storage_buffer(device, "srtf core sh", bytemuck::cast_slice(&core), none);
         let tr = storage_buffer(device, "srtf transfer", bytemuck::cast_slice(&o.transfer), none);
         let dims = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -893,10 +909,11 @@ impl Renderer {
             mapped_at_creation: false,
         });
         let (centre, radius) = super::bounds(mesh);
-        let bytes = [vb.size(), ib.size(), cb_buf.size(), tr.size(), shading.size()].iter().sum();
+        let bytes = [vb.size(), ib.size(), corners.size(), cb_buf.size(), tr.size(), shading.size()].iter().sum();
         Ok(GpuObject {
             vertices: vb,
             indices: ib,
+            corners,
             core_sh: cb_buf,
             transfer: tr,
             transfer_dims: dims,
@@ -1173,12 +1190,7 @@ impl Renderer {
         let raster_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf raster"),
             layout: &self.raster_layout,
-            entries: &entries(&[
-                frame_buf.as_entire_binding(),
-                object.vertices.as_entire_binding(),
-                object.indices.as_entire_binding(),
-                frame_buf.as_entire_binding(),
-            ]),
+            entries: &entries(&[frame_buf.as_entire_binding()]),
         });
         let draw = (object.triangle_count * 3) as u32;
         // (2) shadow maps.
@@ -1215,6 +1227,7 @@ impl Renderer {
                 pass.set_pipeline(&self.shadow);
                 pass.set_bind_group(0, &raster_bg, &[]);
                 pass.set_bind_group(1, &pass_bg, &[]);
+                pass.set_vertex_buffer(0, object.corners.slice(..));
                 pass.draw(0..draw, 0..1);
             }
         }
@@ -1267,6 +1280,7 @@ impl Renderer {
             if !skip.visibility_draw {
                 pass.set_pipeline(&self.raster);
                 pass.set_bind_group(0, &raster_bg, &[]);
+                pass.set_vertex_buffer(0, object.corners.slice(..));
                 pass.draw(0..draw, 0..1);
             }
         }
