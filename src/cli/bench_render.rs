@@ -222,18 +222,25 @@ pub fn run(a: Args) -> Result<()> {
             }
             let twin_err = (num / den).sqrt();
             let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
+            // Frame n's parameters: the camera turned by n x `orbit_deg`
+            // (every timed loop below orbits alike).
+            let at = |n: usize| {
+                let mut p = params.clone();
+                if a.orbit_deg != 0.0 {
+                    let phi = (n as f64 * a.orbit_deg).to_radians();
+                    let towards = DVec3::new(0.3 * phi.cos() + phi.sin(), 0.5, phi.cos() - 0.3 * phi.sin());
+                    p.camera = framing_camera(&object.mesh, towards, DVec3::Y);
+                }
+                p
+            };
             let cpu0 = process_cpu_seconds();
-            for _ in 0..a.frames {
-                let f = frame(&resident, &params)??;
+            for n in 0..a.frames {
+                let f = frame(&resident, &at(n))??;
                 drop(f);
             }
             let cpu_ms = (process_cpu_seconds() - cpu0) * 1e3 / a.frames as f64;
             for n in 0..a.frames {
-                if a.orbit_deg != 0.0 {
-                    let phi = (n as f64 * a.orbit_deg).to_radians();
-                    let towards = DVec3::new(0.3 * phi.cos() + phi.sin(), 0.5, phi.cos() - 0.3 * phi.sin());
-                    params.camera = framing_camera(&object.mesh, towards, DVec3::Y);
-                }
+                let params = at(n);
                 let t = Instant::now();
                 let f = frame(&resident, &params)??;
                 let t1 = Instant::now();
@@ -254,8 +261,8 @@ pub fn run(a: Args) -> Result<()> {
                 }
             });
             let t = Instant::now();
-            for _ in 0..a.frames {
-                let f = frame(&resident, &params)??;
+            for n in 0..a.frames {
+                let f = frame(&resident, &at(n))??;
                 tx.send(f.image).map_err(|_| anyhow!("encoder stopped"))?;
             }
             drop(tx);
