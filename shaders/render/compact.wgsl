@@ -1,8 +1,10 @@
 // Compaction pass of the SRTF renderer, between the visibility pass and the
 // shading pass: lists the covered pixels so that the shading pass
 // (`resolve.wgsl`, dispatched indirectly over the list) runs one invocation
-// per covered pixel (the visibility pass cleared the frame: a tiled clear
-// costs a fraction of this pass's scattered stores of zeros). llvmpipe
+// per covered pixel (the visibility pass cleared the frame: this pass's
+// per-lane stores of the background's zeros were half of its 9 % of a
+// frame's samples under perf; the clear added about 2 % on the rasteriser's
+// threads). llvmpipe
 // runs a shader in 8-lane SIMD groups and executes both sides of a branch
 // that differs between lanes, so an early return on background pixels saved
 // nothing: every pixel of the frame paid for the whole shading.

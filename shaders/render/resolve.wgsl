@@ -53,9 +53,6 @@ const WEIGHT_UNIFORM_ENTRIES: u32 = 4096u;
 @group(1) @binding(4) var<uniform> weights_u0: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
 @group(1) @binding(5) var<uniform> weights_u1: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
 @group(1) @binding(6) var<uniform> weights_u2: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
-@group(1) @binding(7) var<uniform> weights_u3: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
-@group(1) @binding(8) var<uniform> weights_u4: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
-@group(1) @binding(9) var<uniform> weights_u5: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
 
 // Taps of the bilinear lookups between sampled directions: 4 (bilinear,
 // the formulas of `srtf::compress::eval`) or 1 (the sample of largest
@@ -194,17 +191,8 @@ fn weight_word(b: u32, e: u32, c: u32) -> u32 {
         case 1u: {
             return weights_u1[e][c];
         }
-        case 2u: {
-            return weights_u2[e][c];
-        }
-        case 3u: {
-            return weights_u3[e][c];
-        }
-        case 4u: {
-            return weights_u4[e][c];
-        }
         default: {
-            return weights_u5[e][c];
+            return weights_u2[e][c];
         }
     }
 }

@@ -223,26 +223,28 @@ pub fn run(a: Args) -> Result<()> {
             let twin_err = (num / den).sqrt();
             let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
             // Frame n's parameters: the camera turned by n x `orbit_deg`
-            // (every timed loop below orbits alike).
-            let at = |n: usize| {
-                let mut p = params.clone();
-                if a.orbit_deg != 0.0 {
-                    let phi = (n as f64 * a.orbit_deg).to_radians();
-                    let towards = DVec3::new(0.3 * phi.cos() + phi.sin(), 0.5, phi.cos() - 0.3 * phi.sin());
-                    p.camera = framing_camera(&object.mesh, towards, DVec3::Y);
-                }
-                p
-            };
+            // (every timed loop below orbits alike), made before the loops
+            // so that framing the mesh is not timed.
+            let orbit: Vec<FrameParams> = (0..a.frames)
+                .map(|n| {
+                    let mut p = params.clone();
+                    if a.orbit_deg != 0.0 {
+                        let phi = (n as f64 * a.orbit_deg).to_radians();
+                        let towards = DVec3::new(0.3 * phi.cos() + phi.sin(), 0.5, phi.cos() - 0.3 * phi.sin());
+                        p.camera = framing_camera(&object.mesh, towards, DVec3::Y);
+                    }
+                    p
+                })
+                .collect();
             let cpu0 = process_cpu_seconds();
-            for n in 0..a.frames {
-                let f = frame(&resident, &at(n))??;
+            for p in &orbit {
+                let f = frame(&resident, p)??;
                 drop(f);
             }
             let cpu_ms = (process_cpu_seconds() - cpu0) * 1e3 / a.frames as f64;
-            for n in 0..a.frames {
-                let params = at(n);
+            for p in &orbit {
                 let t = Instant::now();
-                let f = frame(&resident, &params)??;
+                let f = frame(&resident, p)??;
                 let t1 = Instant::now();
                 let _ = encode_png(&f.image, 0.0)?;
                 let t2 = Instant::now();
@@ -261,8 +263,8 @@ pub fn run(a: Args) -> Result<()> {
                 }
             });
             let t = Instant::now();
-            for n in 0..a.frames {
-                let f = frame(&resident, &at(n))??;
+            for p in &orbit {
+                let f = frame(&resident, p)??;
                 tx.send(f.image).map_err(|_| anyhow!("encoder stopped"))?;
             }
             drop(tx);

@@ -158,10 +158,11 @@ pub struct GpuMaterial {
 }
 
 impl GpuMaterial {
-    /// Whether the local shell's weights sit in uniform buffers (they fit:
-    /// at most 4096 (view, light) pairs and four terms' codes per 16 bytes
-    /// and colour channel, as at the defaults) rather than with the other
-    /// codes in a storage buffer.
+    /// Whether the local shell's weights sit in uniform buffers rather than
+    /// with the other codes in a storage buffer: they do where there are at
+    /// most 4096 (view, light) pairs and a 16-byte entry holds every block
+    /// of four terms' codes of one colour slot (k <= 16 in unorm8, 8 in
+    /// unorm16 or f16, 4 in f32), as at the defaults.
     pub fn weights_in_uniforms(&self) -> bool {
         self.weights_uniform
     }
@@ -336,10 +337,10 @@ const LAYOUT_CONSTANTS: [&str; 26] = [
 const PARAMS_UNIFORM_ENTRIES: usize = 4096;
 
 /// Entries (vec4 of u32) of each of the weights' uniform buffers, and how
-/// many there are (`WEIGHT_UNIFORM_ENTRIES` and `weights_u0..5` in
-/// `resolve.wgsl`).
+/// many there are, one per colour slot (`WEIGHT_UNIFORM_ENTRIES` and
+/// `weights_u0..2` in `resolve.wgsl`).
 const WEIGHT_UNIFORM_ENTRIES: usize = 4096;
-const WEIGHT_UNIFORM_BUFFERS: usize = 6;
+const WEIGHT_UNIFORM_BUFFERS: usize = 3;
 
 /// The weights' codes as `resolve.wgsl` reads them from uniform buffers
 /// (see `weights_u0` there: buffer `slot` holds layers `p * channels +
@@ -528,9 +529,6 @@ impl Renderer {
                 uniform(4, S::COMPUTE),
                 uniform(5, S::COMPUTE),
                 uniform(6, S::COMPUTE),
-                uniform(7, S::COMPUTE),
-                uniform(8, S::COMPUTE),
-                uniform(9, S::COMPUTE),
             ],
         );
         let pipeline_layout = |label: &str, groups: &[&wgpu::BindGroupLayout]| {
