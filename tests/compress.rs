@@ -33,6 +33,9 @@ fn settings(texels: usize, n: usize, photons: u64) -> Settings {
         direct_samples: 2,
         seed: 3,
         max_order: 0,
+        // The unbiased estimator: these tolerances are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
+        gather: Default::default(),
     }
 }
 

@@ -37,6 +37,9 @@ fn precompute(vol: &BaseVolume, texels: usize, photons: u64, seed: u64) -> Table
         direct_samples: 2,
         seed,
         max_order: 0,
+        // The unbiased estimator: these tolerances are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
+        gather: Default::default(),
     };
     Precompute::new(vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
 }

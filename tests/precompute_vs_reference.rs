@@ -41,6 +41,9 @@ fn settings(n: usize, photons: u64, batches: u32, direct_samples: usize, seed: u
         direct_samples,
         seed,
         max_order: 0,
+        // The unbiased estimator: these tolerances are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
+        gather: Default::default(),
     }
 }
 

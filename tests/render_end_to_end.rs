@@ -57,6 +57,9 @@ fn skin_slab_over_a_core_against_the_reference() {
         direct_samples: 2,
         seed: 11,
         max_order: 0,
+        // The unbiased estimator: these tolerances are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
+        gather: Default::default(),
     };
     let tables = Precompute::new(&vol, settings).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap();
     eprintln!("material: {:.1} s", t0.elapsed().as_secs_f64());

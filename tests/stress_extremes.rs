@@ -109,6 +109,9 @@ fn small(view_n: usize, photons: u64) -> Settings {
         direct_samples: 2,
         seed: 11,
         max_order: 0,
+        // The unbiased estimator: these tolerances are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
+        gather: Default::default(),
     }
 }
 

@@ -9,8 +9,9 @@
 
 use anyhow::Result;
 use srtf::stats::relative_rms;
+use srtf::transport::gather::GatherSettings;
 use srtf::transport::material::Tables;
-use srtf::transport::{Precompute, Settings};
+use srtf::transport::{Estimator, Precompute, Settings};
 use srtf::volume::presets::{PresetSpec, build};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -40,6 +41,48 @@ pub struct Args {
     /// (it must have the same resolution), else compute it and save it there.
     #[arg(long)]
     pub reference_file: Option<std::path::PathBuf>,
+    /// The estimator of the timed runs.
+    #[arg(long, value_enum, default_value = "photon")]
+    pub estimator: EstimatorArg,
+    /// The estimator of the reference run (default: the timed runs' one).
+    #[arg(long, value_enum)]
+    pub reference_estimator: Option<EstimatorArg>,
+    /// A material from the unbiased photon estimator at the same resolution
+    /// (e.g. a reference run of `--estimator photon`): every run's bias is
+    /// measured against it, its noise and the run's own removed in
+    /// quadrature.
+    #[arg(long)]
+    pub unbiased_file: Option<std::path::PathBuf>,
+    /// Gather estimator: view rays per texel side.
+    #[arg(long, default_value_t = GatherSettings::default().texel_samples)]
+    pub texel_samples: usize,
+    /// Gather estimator: SH bands of the tallied moments.
+    #[arg(long, default_value_t = GatherSettings::default().bands)]
+    pub bands: usize,
+    /// Gather estimator: voxels per tally cell, x,y,z.
+    #[arg(long, value_delimiter = ',', default_value = "2,2,2")]
+    pub cell: Vec<usize>,
+    /// Gather estimator: lattice points per voxel side.
+    #[arg(long, default_value_t = GatherSettings::default().lattice)]
+    pub lattice: usize,
+}
+
+/// An estimator on the command line.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum EstimatorArg {
+    /// Photon tracing with next-event estimation (unbiased).
+    Photon,
+    /// Deterministic single scattering plus tallied moments.
+    Gather,
+}
+
+impl From<EstimatorArg> for Estimator {
+    fn from(e: EstimatorArg) -> Estimator {
+        match e {
+            EstimatorArg::Photon => Estimator::Photon,
+            EstimatorArg::Gather => Estimator::Gather,
+        }
+    }
 }
 
 fn relative_se(t: &Tables) -> f64 {
@@ -59,10 +102,22 @@ fn as_f64(v: &[f32]) -> Vec<f64> {
 pub fn run(a: Args) -> Result<()> {
     let spec: PresetSpec = serde_json::from_str(&a.preset)?;
     let vol = build(&spec)?;
-    let base =
-        Settings { texels: [a.texels, a.texels], view_n: a.directions, light_n: a.directions, ..Settings::default() };
-    let go = |photons: u64, group: usize, seed: u64| -> Result<(Tables, f64)> {
-        let s = Settings { photons, light_group: group, seed, ..base.clone() };
+    anyhow::ensure!(a.cell.len() == 3, "--cell takes three numbers, x,y,z");
+    let base = Settings {
+        texels: [a.texels, a.texels],
+        view_n: a.directions,
+        light_n: a.directions,
+        gather: GatherSettings {
+            texel_samples: a.texel_samples,
+            bands: a.bands,
+            cell: [a.cell[0], a.cell[1], a.cell[2]],
+            lattice: a.lattice,
+            ..GatherSettings::default()
+        },
+        ..Settings::default()
+    };
+    let go = |photons: u64, group: usize, seed: u64, est: EstimatorArg| -> Result<(Tables, f64)> {
+        let s = Settings { photons, light_group: group, seed, estimator: est.into(), ..base.clone() };
         let pre = Precompute::new(&vol, s)?;
         let start = Instant::now();
         let t = pre.run(&|_| {}, &AtomicBool::new(false))?;
@@ -82,7 +137,8 @@ pub fn run(a: Args) -> Result<()> {
             (t, f64::NAN)
         }
         _ => {
-            let (t, secs) = go(max_budget * a.reference_factor, ref_group, 999)?;
+            let est = a.reference_estimator.unwrap_or(a.estimator);
+            let (t, secs) = go(max_budget * a.reference_factor, ref_group, 999, est)?;
             if let Some(p) = &a.reference_file {
                 t.save(None, p)?;
             }
@@ -107,17 +163,64 @@ pub fn run(a: Args) -> Result<()> {
         ref_secs,
         ref_se
     );
+    let unbiased = match &a.unbiased_file {
+        Some(p) => {
+            let (t, _, _) = Tables::load(p)?;
+            anyhow::ensure!(
+                t.settings.texels == base.texels && t.settings.view_n == base.view_n,
+                "{} has another resolution",
+                p.display()
+            );
+            anyhow::ensure!(
+                t.settings.estimator == Estimator::Photon,
+                "{} is not from the photon estimator",
+                p.display()
+            );
+            eprintln!("unbiased reference {}: own relative standard error {:.4}", p.display(), relative_se(&t));
+            Some(t)
+        }
+        None => None,
+    };
     println!(
-        "| group | photons/light | wall s | f_shell rel RMS vs ref | corrected for ref noise | reported rel SE | f_core rel RMS | f_irra rel RMS |"
+        "| estimator | group | photons/light | wall s | f_shell rel RMS vs ref | corrected for ref noise | reported rel SE | f_core rel RMS | f_irra rel RMS | f_shell bias vs unbiased | f_core bias vs unbiased |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    // Bias of `x` (own relative noise `se`) against the unbiased run `u`
+    // (own relative noise `su`): the RMS difference with both noises
+    // removed in quadrature.
+    let bias = |x: &[f32], se: f64, u: &[f32], su: f64| -> f64 {
+        let e = relative_rms(&as_f64(x), &as_f64(u));
+        (e * e - se * se - su * su).max(0.0).sqrt()
+    };
+    let rel = |x: &[f32], s: &[f32]| -> f64 {
+        let (mut n, mut d) = (0.0, 0.0);
+        for (x, s) in x.iter().zip(s) {
+            n += (*s as f64).powi(2);
+            d += (*x as f64).powi(2);
+        }
+        (n / d).sqrt()
+    };
     for &g in &a.groups {
         for &b in &a.budgets {
-            let (t, secs) = go(b, g, 1)?;
+            let (t, secs) = go(b, g, 1, a.estimator)?;
             let e = relative_rms(&as_f64(&t.f_shell), &rs);
             let corrected = (e * e - ref_se * ref_se).max(0.0).sqrt();
+            let (bs, bc) = match &unbiased {
+                Some(u) => (
+                    format!(
+                        "{:.4}",
+                        bias(&t.f_shell, rel(&t.f_shell, &t.f_shell_se), &u.f_shell, rel(&u.f_shell, &u.f_shell_se))
+                    ),
+                    format!(
+                        "{:.4}",
+                        bias(&t.f_core, rel(&t.f_core, &t.f_core_se), &u.f_core, rel(&u.f_core, &u.f_core_se))
+                    ),
+                ),
+                None => ("-".into(), "-".into()),
+            };
             println!(
-                "| {g} | {b} | {secs:.1} | {e:.4} | {corrected:.4} | {:.4} | {:.4} | {:.4} |",
+                "| {:?} | {g} | {b} | {secs:.1} | {e:.4} | {corrected:.4} | {:.4} | {:.4} | {:.4} | {bs} | {bc} |",
+                a.estimator,
                 relative_se(&t),
                 relative_rms(&as_f64(&t.f_core), &rc),
                 relative_rms(&as_f64(&t.f_irra), &ri)

@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use srtf::image_io::{Image, write_png};
+use srtf::transport::gather::GatherSettings;
 use srtf::transport::{Precompute, Settings};
 use srtf::volume::{BaseVolume, format, mitsuba, presets};
 use std::path::PathBuf;
@@ -56,9 +57,32 @@ pub struct Args {
     /// Light directions per work unit sharing photons (multiple importance sampling).
     #[arg(long, default_value_t = Settings::default().light_group)]
     pub light_group: usize,
-    /// Independent batches per unit (for standard errors).
+    /// Independent batches per unit (for standard errors) of the photon
+    /// estimator.
     #[arg(long, default_value_t = 16)]
     pub batches: u32,
+    /// The estimator: photon (unbiased light tracing with next-event
+    /// estimation, the default) or gather (deterministic single scattering
+    /// and tallied angular moments: far less noise for the time, with a
+    /// measured discretisation bias).
+    #[arg(long, value_enum, default_value = "photon")]
+    pub estimator: super::bench::EstimatorArg,
+    /// Gather estimator: view rays per texel side.
+    #[arg(long, default_value_t = GatherSettings::default().texel_samples)]
+    pub texel_samples: usize,
+    /// Gather estimator: SH bands of the tallied radiance moments.
+    #[arg(long, default_value_t = GatherSettings::default().bands)]
+    pub bands: usize,
+    /// Gather estimator: voxels per tally cell, x,y,z.
+    #[arg(long, value_delimiter = ',', default_value = "2,2,2")]
+    pub cell: Vec<usize>,
+    /// Gather estimator: lattice points per voxel side for the optical depth
+    /// towards each light.
+    #[arg(long, default_value_t = GatherSettings::default().lattice)]
+    pub lattice: usize,
+    /// Gather estimator: independent photon batches (standard errors).
+    #[arg(long, default_value_t = GatherSettings::default().batches)]
+    pub gather_batches: u32,
     /// Seed of the transport's random streams.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -121,6 +145,17 @@ pub fn run(a: Args) -> Result<()> {
         batches: a.batches,
         light_group: a.light_group,
         seed: a.seed,
+        estimator: a.estimator.into(),
+        gather: GatherSettings {
+            texel_samples: a.texel_samples,
+            bands: a.bands,
+            cell: match a.cell[..] {
+                [x, y, z] => [x, y, z],
+                _ => bail!("--cell takes three numbers, x,y,z"),
+            },
+            lattice: a.lattice,
+            batches: a.gather_batches,
+        },
         ..Settings::default()
     };
     let pre = Precompute::new(&vol, settings.clone())?;

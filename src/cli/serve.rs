@@ -80,8 +80,14 @@ const DEMO_MARKER: &str = "demo-seeded";
 /// minutes there).
 fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
     let d = srtf::transport::Settings::default();
-    let quick =
-        srtf::transport::Settings { texels: [32, 32], view_n: 6, light_n: 6, photons: 600, light_group: 36, ..d };
+    let quick = srtf::transport::Settings {
+        texels: [32, 32],
+        view_n: 6,
+        light_n: 6,
+        photons: 600,
+        light_group: 36,
+        ..d.clone()
+    };
     [("quick preview", quick), ("demo", srtf::transport::Settings { photons: 2000, ..d })]
 }
 

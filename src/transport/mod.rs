@@ -28,8 +28,12 @@
 //!   light of the group ([`photon::trace_group`]). The three colour channels
 //!   share one path by a path-level balance heuristic ([`photon`] module docs).
 //!
-//! The estimator is unbiased: no angular or spatial binning beyond the texel
-//! box filter that is part of the definition. Its error goes to zero as the
+//! This estimator (`Estimator::Photon`, the default) is unbiased: no angular
+//! or spatial binning beyond the texel box filter that is part of the
+//! definition. The [`gather`] estimator (`Estimator::Gather`, opt-in)
+//! computes single scattering deterministically and shares photon-tallied
+//! angular moments across texels: far less noise for the time, with a
+//! discretisation bias measured against this one. Its error goes to zero as the
 //! number of photons grows, and each value's standard error comes from
 //! independent batches of photons.
 //!
@@ -41,6 +45,7 @@
 //! resumed independently (see [`Precompute::run_unit`]).
 
 pub mod checkpoint;
+pub mod gather;
 pub mod march;
 pub mod material;
 pub mod photon;
@@ -91,6 +96,31 @@ pub struct Settings {
     /// 1 gives single scattering alone.
     #[serde(default)]
     pub max_order: u32,
+    /// Which estimator fills the tables. Absent in files written before the
+    /// gather estimator existed, which were all made by the photon one.
+    #[serde(default = "legacy_estimator")]
+    pub estimator: Estimator,
+    /// Settings of the gather estimator.
+    #[serde(default)]
+    pub gather: gather::GatherSettings,
+}
+
+/// The estimators of the shell transport.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Estimator {
+    /// Light tracing with next-event estimation ([`photon`]): unbiased, the
+    /// default, and the reference the gather estimator's discretisation is
+    /// measured against.
+    Photon,
+    /// Deterministic single scattering and photon-tallied angular moments,
+    /// gathered along view rays ([`gather`]): opt-in; far less noise for
+    /// the time, with a discretisation bias (BENCHMARKS.md).
+    Gather,
+}
+
+fn legacy_estimator() -> Estimator {
+    Estimator::Photon
 }
 
 fn default_group() -> usize {
@@ -109,6 +139,8 @@ impl Default for Settings {
             direct_samples: 3,
             seed: 1,
             max_order: 0,
+            estimator: Estimator::Photon,
+            gather: gather::GatherSettings::default(),
         }
     }
 }
@@ -154,6 +186,12 @@ impl Settings {
         }
         if !(1..=64).contains(&self.direct_samples) {
             return bad("direct_samples must be within 1..=64");
+        }
+        if self.estimator == Estimator::Gather {
+            self.gather.validate()?;
+            if self.photons < self.gather.batches as u64 {
+                return bad("photons must be at least gather.batches");
+            }
         }
         Ok(())
     }
@@ -239,9 +277,18 @@ impl<'a> Precompute<'a> {
         self.group_count() + 1
     }
 
-    /// Batches in all (for progress).
+    /// Progress ticks of unit `u`.
+    pub fn unit_ticks(&self, u: usize) -> u64 {
+        match self.settings.estimator {
+            Estimator::Photon => self.settings.batches as u64,
+            Estimator::Gather => self.gather_ticks(if u < self.group_count() { self.group(u).len() } else { 1 }),
+        }
+    }
+
+    /// Progress ticks in all (batches of the photon estimator; photon waves
+    /// and views of the gather estimator).
     pub fn total_batches(&self) -> u64 {
-        self.unit_count() as u64 * self.settings.batches as u64
+        (0..self.unit_count()).map(|u| self.unit_ticks(u)).sum()
     }
 
     fn texel_count(&self) -> usize {
@@ -506,10 +553,11 @@ impl<'a> Precompute<'a> {
     /// Runs unit `u`: a group of light directions for `u < group count`,
     /// else the core pass.
     pub fn run_unit(&self, u: usize, tick: &(dyn Fn() + Sync), cancel: &AtomicBool) -> Result<Unit, TransportError> {
-        if u < self.group_count() {
-            self.run_group(u, tick, cancel).map(Unit::Lights)
-        } else {
-            self.run_core(tick, cancel).map(Unit::Core)
+        match (self.settings.estimator, u < self.group_count()) {
+            (Estimator::Photon, true) => self.run_group(u, tick, cancel).map(Unit::Lights),
+            (Estimator::Photon, false) => self.run_core(tick, cancel).map(Unit::Core),
+            (Estimator::Gather, true) => self.gather_group(u, tick, cancel).map(Unit::Lights),
+            (Estimator::Gather, false) => self.gather_core(tick, cancel).map(Unit::Core),
         }
     }
 
@@ -563,7 +611,7 @@ impl<'a> Precompute<'a> {
                     };
                     match checkpoint::load(dir, key, u, &expect) {
                         Ok(Some(unit)) => {
-                            for _ in 0..self.settings.batches {
+                            for _ in 0..self.unit_ticks(u) {
                                 tick();
                             }
                             return Ok::<Unit, TransportError>(unit);

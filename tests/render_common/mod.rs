@@ -25,6 +25,9 @@ pub fn jade_tables() -> Tables {
         direct_samples: 1,
         seed: 3,
         max_order: 0,
+        // The unbiased estimator: these tolerances are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
+        gather: Default::default(),
     };
     Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
 }

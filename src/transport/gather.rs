@@ -1,0 +1,912 @@
+//! The gather estimator: deterministic single scattering, photon-tallied
+//! angular moments for the multiple scattering, and a view-ray gather that
+//! shares both across every texel, view and light.
+//!
+//! # Why
+//! The photon estimator ([`super::photon`]) spends its samples one tabulated
+//! entry at a time: a next-event contribution lands in one (view, texel)
+//! entry, and 1.7e7 entries at 1 % each need some 1e11 samples. This one
+//! computes what it can exactly and shares the rest:
+//!
+//! - **Single scattering, deterministically.** For each light, the optical
+//!   depth towards the light `tau_l` is computed exactly (a voxel walk) at
+//!   the corners of a lattice (`lattice` points per voxel side) and
+//!   interpolated trilinearly. Each texel's view rays (`texel_samples^2` at
+//!   the centres of a regular grid over its footprint: the box filter of
+//!   PHYSICS.md by the midpoint rule) are walked voxel by voxel; on a voxel
+//!   segment of length `s` the medium is constant and `tau_l` is taken as
+//!   linear between the segment's ends, so the segment's single scattering
+//!   `sigma_s p(-w_l . w_v) T_v0 integral_0^s exp(-sigma_t u - tau_l(u)) du`
+//!   is closed-form. Exact wherever `tau_l` is linear along the segment
+//!   (every homogeneous flat slab); elsewhere the interpolation error falls
+//!   with the lattice spacing.
+//! - **Multiple scattering from angular moments.** Photons from the light
+//!   (exact free flights in the piecewise-constant medium, Russian roulette)
+//!   tally, after their first scattering, track-length estimates of the
+//!   real-SH moments (`bands` bands) of the radiance into cells of `cell`
+//!   voxels. The scattered source towards `w_v` is
+//!   `sigma_s sum_l g^l sum_m L_lm Y_lm(w_v)` (Funk-Hecke with the
+//!   Henyey-Greenstein factors `g^l`, PHYSICS.md), with `sigma_s` and `g` of
+//!   the voxel itself (the cell averages radiance, which is smooth, not the
+//!   medium), and is gathered along the same view rays with the exact
+//!   transmittance. Band truncation errs by about `g^bands` of the
+//!   scattered source; the cell average errs by the radiance's curvature
+//!   over a cell; both shrink with their parameter.
+//! - **The core pass** is the same gather of the moments tallied by photons
+//!   of the diffuse source below (every flight, the first included: the
+//!   unscattered radiance from below is smooth in angle), plus the
+//!   deterministic unscattered term of the photon estimator.
+//! - `f_irra` and `f_back` count the same photons crossing the bottom plane,
+//!   as the photon estimator does.
+//!
+//! The single-scattering part carries no noise; the standard errors are
+//! those of the photon-tallied part, from `batches` independent batches of
+//! photons, each gathered on its own. The discretisation (lattice, cells,
+//! bands, texel samples) is a bias, measured against the unbiased photon
+//! estimator (BENCHMARKS.md) and by the exact oracles (tests).
+//!
+//! Cost: a group's view rays are walked once for all its lights, and the
+//! per-light work on a segment is a few multiply-adds over contiguous lanes
+//! (`lane = channel * lights + light`), which the compiler vectorises.
+
+use super::march::{Exit, walk};
+use super::{CoreUnit, LightUnit, Precompute, TransportError};
+use crate::phase::sample_hg;
+use crate::sampling::{Stream, cosine_hemisphere};
+use crate::volume::BaseVolume;
+use glam::DVec3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Settings of the gather estimator (ignored by the photon estimator).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GatherSettings {
+    /// View rays per voxel side within a texel (`n x n` per voxel the
+    /// texel spans, at the centres of a regular grid over the texel).
+    pub texel_samples: usize,
+    /// Real-SH bands of the tallied radiance moments (3: `l <= 2`).
+    pub bands: usize,
+    /// Voxels per tally cell along x, y and z.
+    pub cell: [usize; 3],
+    /// Lattice points per voxel side for the optical depth towards a light.
+    pub lattice: usize,
+    /// Independent photon batches, for the standard errors (at least 2).
+    pub batches: u32,
+}
+
+impl Default for GatherSettings {
+    fn default() -> GatherSettings {
+        GatherSettings { texel_samples: 1, bands: 3, cell: [2, 2, 2], lattice: 1, batches: 4 }
+    }
+}
+
+impl GatherSettings {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TransportError> {
+        let bad = |m: &str| Err(TransportError::Settings(m.to_string()));
+        if !(1..=16).contains(&self.texel_samples) {
+            return bad("gather.texel_samples must be within 1..=16");
+        }
+        if !(1..=4).contains(&self.bands) {
+            return bad("gather.bands must be within 1..=4");
+        }
+        if self.cell.iter().any(|&c| !(1..=16).contains(&c)) {
+            return bad("gather.cell: each must be within 1..=16");
+        }
+        if !(1..=4).contains(&self.lattice) {
+            return bad("gather.lattice must be within 1..=4");
+        }
+        if !(2..=64).contains(&self.batches) {
+            return bad("gather.batches must be within 2..=64");
+        }
+        Ok(())
+    }
+}
+
+/// Optical depth beyond which a walk towards a light stops (transmittance
+/// below 1e-13, far below f32 precision of any tabulated value).
+const TAU_STOP: f64 = 30.0;
+/// View rays stop once every channel's transmittance is below this: what
+/// lies beyond adds at most this fraction of a value's own scale (1e-4 of a
+/// homogeneous slab's), and grazing rays would otherwise walk twice as far.
+const T_STOP: f64 = 1e-4;
+/// Russian roulette below this path weight.
+const RR_THRESHOLD: f64 = 0.1;
+/// A flight wrapping this far through empty voxels (nearly horizontal in an
+/// empty layer) is cut, as absorbed: tiles' worth of path, never reached by
+/// a ray that can meet matter.
+const MAX_FLIGHT_TILES: f64 = 1000.0;
+
+/// `exp(-t)` for `t >= 0` in f32, branch-free so that loops over lanes
+/// vectorise: `2^n 2^f` with `n` the nearest integer and a degree-6
+/// polynomial for `2^f` on `[-1/2, 1/2]` (relative error below 1e-5 over
+/// `t <= 80`, most of it the rounding of `t log2 e` in f32).
+#[inline(always)]
+fn exp_neg(t: f32) -> f32 {
+    let y = -t.clamp(0.0, 87.0) * std::f32::consts::LOG2_E;
+    // Round to nearest by the 1.5 * 2^23 trick (`f32::round` is a libm call
+    // that stops the loop from vectorising).
+    // The integer lands in the low mantissa bits of `m`, so `2^n` is built
+    // from them with integer adds and shifts (a float-to-int cast would
+    // saturate, which does not vectorise either).
+    const MAGIC: f32 = 12_582_912.0;
+    let m = y + MAGIC;
+    let n = m - MAGIC;
+    let f = (y - n) * std::f32::consts::LN_2;
+    let p = 1.0 + f * (1.0 + f * (0.5 + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0))))));
+    let bits = m.to_bits().wrapping_sub(MAGIC.to_bits()).wrapping_add(127) << 23;
+    p * f32::from_bits(bits)
+}
+
+/// The tally cells: `cell` voxels per side, the last ones partial where a
+/// dimension is not a multiple.
+struct Cells {
+    of_voxel: Vec<u32>,
+    count: usize,
+    /// Volume of each cell, mm^3.
+    volume: Vec<f64>,
+}
+
+impl Cells {
+    fn new(vol: &BaseVolume, cell: [usize; 3]) -> Cells {
+        let [nx, ny, nz] = vol.dims;
+        let n = [nx.div_ceil(cell[0]), ny.div_ceil(cell[1]), nz.div_ceil(cell[2])];
+        let count = n[0] * n[1] * n[2];
+        let mut of_voxel = vec![0u32; nx * ny * nz];
+        let mut volume = vec![0.0; count];
+        let v3 = vol.voxel_size.powi(3);
+        for k in 0..nz {
+            for j in 0..ny {
+                for i in 0..nx {
+                    let q = ((k / cell[2]) * n[1] + j / cell[1]) * n[0] + i / cell[0];
+                    of_voxel[(k * ny + j) * nx + i] = q as u32;
+                    volume[q] += v3;
+                }
+            }
+        }
+        Cells { of_voxel, count, volume }
+    }
+}
+
+/// Optical depth towards each light of a group at the lattice points,
+/// `[point][lane]` with `lane = c * lights + light`.
+struct Lattice {
+    dims: [usize; 3],
+    lanes: usize,
+    /// Lattice spacing, mm.
+    step: f64,
+    tau: Vec<f32>,
+}
+
+impl Lattice {
+    fn new(vol: &BaseVolume, lights: &[DVec3], r: usize) -> Lattice {
+        let [nx, ny, nz] = vol.dims;
+        let dims = [nx * r, ny * r, nz * r + 1];
+        let gn = lights.len();
+        let lanes = 3 * gn;
+        let step = vol.voxel_size / r as f64;
+        let mut tau = vec![0.0f32; dims[0] * dims[1] * dims[2] * lanes];
+        tau.par_chunks_mut(lanes).enumerate().for_each(|(p, row)| {
+            let i = p % dims[0];
+            let j = (p / dims[0]) % dims[1];
+            let k = p / (dims[0] * dims[1]);
+            let o = DVec3::new(i as f64 * step, j as f64 * step, k as f64 * step);
+            for (l, w) in lights.iter().enumerate() {
+                let mut t = [0.0f64; 3];
+                walk(vol, o, *w, |idx, t0, t1| {
+                    let s = vol.sigma_t[idx];
+                    for c in 0..3 {
+                        t[c] += s[c] as f64 * (t1 - t0);
+                    }
+                    t[0].min(t[1]).min(t[2]) < TAU_STOP
+                });
+                for c in 0..3 {
+                    row[c * gn + l] = t[c].min(TAU_STOP * 2.0) as f32;
+                }
+            }
+        });
+        Lattice { dims, lanes, step, tau }
+    }
+
+    /// Trilinear interpolation of every lane at `p` (unwrapped x, y).
+    #[inline]
+    fn lookup(&self, p: DVec3, out: &mut [f32]) {
+        let [dx, dy, dz] = self.dims;
+        let fx = p.x / self.step;
+        let fy = p.y / self.step;
+        let fz = (p.z / self.step).clamp(0.0, (dz - 1) as f64);
+        let (x0, y0) = (fx.floor(), fy.floor());
+        let z0 = fz.floor().min((dz - 2) as f64);
+        let (tx, ty, tz) = ((fx - x0) as f32, (fy - y0) as f32, (fz - z0) as f32);
+        let i0 = (x0 as i64).rem_euclid(dx as i64) as usize;
+        let j0 = (y0 as i64).rem_euclid(dy as i64) as usize;
+        let k0 = z0 as usize;
+        let (i1, j1) = ((i0 + 1) % dx, (j0 + 1) % dy);
+        let l = self.lanes;
+        let at = |i: usize, j: usize, k: usize| {
+            let b = ((k * dy + j) * dx + i) * l;
+            &self.tau[b..b + l]
+        };
+        let c = [
+            (at(i0, j0, k0), (1.0 - tx) * (1.0 - ty) * (1.0 - tz)),
+            (at(i1, j0, k0), tx * (1.0 - ty) * (1.0 - tz)),
+            (at(i0, j1, k0), (1.0 - tx) * ty * (1.0 - tz)),
+            (at(i1, j1, k0), tx * ty * (1.0 - tz)),
+            (at(i0, j0, k0 + 1), (1.0 - tx) * (1.0 - ty) * tz),
+            (at(i1, j0, k0 + 1), tx * (1.0 - ty) * tz),
+            (at(i0, j1, k0 + 1), (1.0 - tx) * ty * tz),
+            (at(i1, j1, k0 + 1), tx * ty * tz),
+        ];
+        let out = &mut out[..l];
+        for (n, o) in out.iter_mut().enumerate() {
+            *o = c[0].1 * c[0].0[n]
+                + c[1].1 * c[1].0[n]
+                + c[2].1 * c[2].0[n]
+                + c[3].1 * c[3].0[n]
+                + c[4].1 * c[4].0[n]
+                + c[5].1 * c[5].0[n]
+                + c[6].1 * c[6].0[n]
+                + c[7].1 * c[7].0[n];
+        }
+    }
+}
+
+/// A photon source of the tallies.
+#[derive(Clone, Copy)]
+enum Source {
+    /// A distant light from `w_l`: photons enter through the reference
+    /// plane; flights after the first scattering are tallied.
+    Light(DVec3),
+    /// The uniform diffuse source below: photons enter through the bottom
+    /// plane, cosine-distributed; every flight is tallied.
+    Below,
+}
+
+/// One batch of photons of one source: radiance moments per cell
+/// (`[cell][lm][c]`, in units of the photon weight times mm) and the flux
+/// crossing the bottom plane per texel (`[texel][c]`, photon weights).
+struct Batch {
+    moments: Vec<f32>,
+    down: Vec<f64>,
+}
+
+/// The channel sets that share one path: all three on a volume whose
+/// extinction is grey, else each channel on its own.
+fn channel_sets(vol: &BaseVolume) -> Vec<Vec<usize>> {
+    if vol.sigma_t.iter().all(|s| s[0] == s[1] && s[1] == s[2]) {
+        vec![vec![0, 1, 2]]
+    } else {
+        vec![vec![0], vec![1], vec![2]]
+    }
+}
+
+/// Outcome of a free flight.
+enum Flight {
+    Collide(DVec3, usize),
+    Escape(Exit, DVec3),
+}
+
+/// Samples a free flight from `p` along `d` with channel `e`'s extinction,
+/// calling `seg(voxel, length)` for every voxel segment travelled.
+#[inline]
+fn flight(vol: &BaseVolume, p: DVec3, d: DVec3, e: usize, rng: &mut Stream, mut seg: impl FnMut(usize, f64)) -> Flight {
+    let target = -(1.0 - rng.next()).ln();
+    let limit = MAX_FLIGHT_TILES * vol.tile_size()[0].max(vol.tile_size()[1]);
+    let mut tau = 0.0;
+    let mut hit = None;
+    let (exit, t_end) = walk(vol, p, d, |idx, t0, t1| {
+        let s = vol.sigma_t[idx][e] as f64;
+        let len = t1 - t0;
+        if s > 0.0 && tau + s * len >= target {
+            let dt = (target - tau) / s;
+            seg(idx, dt);
+            hit = Some((t0 + dt, idx));
+            return false;
+        }
+        tau += s * len;
+        seg(idx, len);
+        t1 < limit
+    });
+    match (hit, exit) {
+        (Some((t, idx)), _) => Flight::Collide(p + d * t, idx),
+        (None, Exit::Stopped) => Flight::Escape(Exit::Stopped, p + d * t_end),
+        (None, exit) => Flight::Escape(exit, p + d * t_end),
+    }
+}
+
+impl Precompute<'_> {
+    fn texel_of(&self, q: DVec3) -> usize {
+        let [tx, ty] = self.settings.texels;
+        let tile = self.vol.tile_size();
+        let fx = (q.x / tile[0]).rem_euclid(1.0);
+        let fy = (q.y / tile[1]).rem_euclid(1.0);
+        let i = ((fx * tx as f64) as usize).min(tx - 1);
+        let j = ((fy * ty as f64) as usize).min(ty - 1);
+        j * tx + i
+    }
+
+    /// Traces photons `lo..hi` of one source into one batch.
+    #[allow(clippy::too_many_arguments)]
+    fn tally_batch(&self, cells: &Cells, src: Source, stream: u64, lo: u64, hi: u64, chans: &[usize]) -> Batch {
+        let vol = self.vol;
+        let s = &self.settings;
+        let nb = s.gather.bands * s.gather.bands;
+        let mut moments = vec![0.0f32; cells.count * nb * 3];
+        let mut down = vec![0.0f64; self.texel_count() * 3];
+        let tile = vol.tile_size();
+        let top = vol.thickness();
+        let max_order = s.max_order;
+        let e = chans[0];
+        let n = hi - lo;
+        let k = (n as f64).sqrt().floor().max(1.0) as u64;
+        let mut y = [0.0f64; 16];
+        for path in lo..hi {
+            let mut rng = Stream::new(s.seed, stream, path);
+            let st = path - lo;
+            let uv = if st < k * k {
+                [((st % k) as f64 + rng.next()) / k as f64, ((st / k) as f64 + rng.next()) / k as f64]
+            } else {
+                rng.next2()
+            };
+            let (mut p, mut d, first) = match src {
+                Source::Light(w) => (DVec3::new(uv[0] * tile[0], uv[1] * tile[1], top), -w, 1u32),
+                Source::Below => {
+                    (DVec3::new(uv[0] * tile[0], uv[1] * tile[1], 0.0), cosine_hemisphere(rng.next2()), 0u32)
+                }
+            };
+            let mut w = [1.0f64; 3];
+            let mut scatters = 0u32;
+            loop {
+                let record = scatters >= first && (max_order == 0 || scatters < max_order);
+                if record {
+                    crate::sh::eval(s.gather.bands, d, &mut y).expect("bands within 1..=4");
+                }
+                let fl = flight(vol, p, d, e, &mut rng, |idx, len| {
+                    if record {
+                        let base = cells.of_voxel[idx] as usize * nb * 3;
+                        let row = &mut moments[base..base + nb * 3];
+                        for (lm, yl) in y[..nb].iter().enumerate() {
+                            for &c in chans {
+                                row[lm * 3 + c] += (w[c] * len * yl) as f32;
+                            }
+                        }
+                    }
+                });
+                match fl {
+                    Flight::Escape(exit, q) => {
+                        if exit == Exit::Bottom && scatters >= 1 && (max_order == 0 || scatters <= max_order) {
+                            let t = self.texel_of(q);
+                            for &c in chans {
+                                down[t * 3 + c] += w[c];
+                            }
+                        }
+                        break;
+                    }
+                    Flight::Collide(q, idx) => {
+                        scatters += 1;
+                        if max_order > 0 && scatters > max_order {
+                            break;
+                        }
+                        let a = vol.albedo[idx];
+                        let mut m = 0.0f64;
+                        for &c in chans {
+                            w[c] *= a[c] as f64;
+                            m = m.max(w[c]);
+                        }
+                        if m <= 0.0 {
+                            break;
+                        }
+                        if m < RR_THRESHOLD {
+                            let r = m / RR_THRESHOLD;
+                            if rng.next() >= r {
+                                break;
+                            }
+                            for &c in chans {
+                                w[c] /= r;
+                            }
+                        }
+                        d = sample_hg(d, vol.g[idx] as f64, rng.next2()).0;
+                        p = q;
+                    }
+                }
+            }
+        }
+        Batch { moments, down }
+    }
+
+    /// Tallies every source's photons: returns the moments of all sources
+    /// side by side, `[cell][batch][lm][lane]` (`lane = c * sources +
+    /// source`), in radiance units (scaled by each photon's flux and the
+    /// cell volume), and the bottom-plane values per source and batch,
+    /// `[source][batch][texel][c]`, as `f_irra` or `f_back` per unit source.
+    fn tally_sources(
+        &self,
+        cells: &Cells,
+        sources: &[(Source, u64, u64)],
+        tick: &(dyn Fn() + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<(Vec<f32>, Vec<Vec<f64>>), TransportError> {
+        let s = &self.settings;
+        let gs = &s.gather;
+        let nb = gs.bands * gs.bands;
+        let batches = gs.batches as u64;
+        let gn = sources.len();
+        let lanes = 3 * gn;
+        let nt = self.texel_count();
+        let tile = self.vol.tile_size();
+        let area = tile[0] * tile[1];
+        let sets = channel_sets(self.vol);
+        let mut moments = vec![0.0f32; cells.count * batches as usize * nb * lanes];
+        let mut down = vec![vec![0.0f64; batches as usize * nt * 3]; gn];
+        // Work items (source, batch), in waves of the thread count so that
+        // only a wave's private tallies are held at once.
+        let items: Vec<(usize, u64)> = (0..gn).flat_map(|j| (0..batches).map(move |b| (j, b))).collect();
+        let wave = rayon::current_num_threads().max(1) * 2;
+        for chunk in items.chunks(wave) {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(TransportError::Cancelled);
+            }
+            let done: Vec<Batch> = chunk
+                .par_iter()
+                .map(|&(j, b)| {
+                    let (src, stream, photons) = sources[j];
+                    let (lo, hi) = (b * photons / batches, (b + 1) * photons / batches);
+                    let mut acc: Option<Batch> = None;
+                    for (si, set) in sets.iter().enumerate() {
+                        // Each channel set draws its own streams.
+                        let one = self.tally_batch(cells, src, stream * 4 + si as u64, lo, hi, set);
+                        acc = Some(match acc {
+                            None => one,
+                            Some(mut a) => {
+                                a.moments.iter_mut().zip(&one.moments).for_each(|(x, y)| *x += y);
+                                a.down.iter_mut().zip(&one.down).for_each(|(x, y)| *x += y);
+                                a
+                            }
+                        });
+                    }
+                    acc.expect("at least one channel set")
+                })
+                .collect();
+            for (&(j, b), batch) in chunk.iter().zip(done) {
+                let photons = sources[j].2;
+                let n = ((b + 1) * photons / batches - b * photons / batches) as f64;
+                // Flux per photon (unit E_perp, or unit radiance below).
+                let flux = match sources[j].0 {
+                    Source::Light(w) => w.z * area / n,
+                    Source::Below => std::f64::consts::PI * area / n,
+                };
+                for q in 0..cells.count {
+                    let scale = flux / cells.volume[q];
+                    for lm in 0..nb {
+                        for c in 0..3 {
+                            let dst = ((q * batches as usize + b as usize) * nb + lm) * lanes + c * gn + j;
+                            moments[dst] = (batch.moments[(q * nb + lm) * 3 + c] as f64 * scale) as f32;
+                        }
+                    }
+                }
+                // Per unit source per texel: f_irra = flux / (E_perp A_texel),
+                // f_back = flux / (pi A_texel).
+                let per = match sources[j].0 {
+                    Source::Light(w) => w.z * nt as f64 / n,
+                    Source::Below => nt as f64 / n,
+                };
+                let dst = &mut down[j][b as usize * nt * 3..(b as usize + 1) * nt * 3];
+                for (d, x) in dst.iter_mut().zip(&batch.down) {
+                    *d = x * per;
+                }
+            }
+            tick();
+        }
+        Ok((moments, down))
+    }
+
+    /// Gathers the radiance leaving every texel towards view `v` for every
+    /// lane: single scattering from `lattice` (a light group) and the
+    /// tallied scattered source `moments`. Returns per texel and lane the
+    /// value and its standard error, `[texel][lane]`.
+    #[allow(clippy::too_many_arguments)]
+    fn gather_view(
+        &self,
+        v: usize,
+        cells: &Cells,
+        moments: &[f32],
+        lattice: Option<&Lattice>,
+        lights: &[DVec3],
+        lanes: usize,
+        sband: &mut Vec<f32>,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let s = &self.settings;
+        let gs = &s.gather;
+        let vol = self.vol;
+        let bands = gs.bands;
+        let nb = bands * bands;
+        let batches = gs.batches as usize;
+        let gn = lanes / 3;
+        let wv = self.views.direction(v);
+        // The scattered source's bands at this view, per cell:
+        // sband[cell][batch][l][lane] = sum_m L_lm Y_lm(w_v).
+        let mut y = [0.0f64; 16];
+        crate::sh::eval(bands, wv, &mut y).expect("bands within 1..=4");
+        let t_start = std::time::Instant::now();
+        sband.clear();
+        sband.resize(cells.count * batches * bands * lanes, 0.0);
+        sband.par_chunks_mut(batches * bands * lanes).enumerate().for_each(|(q, out)| {
+            for b in 0..batches {
+                let src = &moments[(q * batches + b) * nb * lanes..(q * batches + b + 1) * nb * lanes];
+                for l in 0..bands {
+                    let dst = &mut out[(b * bands + l) * lanes..(b * bands + l + 1) * lanes];
+                    for m in 0..2 * l + 1 {
+                        let lm = l * l + m;
+                        let yl = y[lm] as f32;
+                        for (d, x) in dst.iter_mut().zip(&src[lm * lanes..(lm + 1) * lanes]) {
+                            *d += yl * x;
+                        }
+                    }
+                }
+            }
+        });
+        // -w_l . w_v per light: the cosine of the single-scattering angle.
+        let cos_l: Vec<f32> = lights.iter().map(|w| (-w.dot(wv)) as f32).collect();
+        let [tx, ty] = s.texels;
+        let tile = vol.tile_size();
+        let (cw, ch) = (tile[0] / tx as f64, tile[1] / ty as f64);
+        let top = vol.thickness();
+        // Samples per texel side: `texel_samples` per voxel the texel spans,
+        // so that every voxel column under a texel is sampled at its own
+        // centre grid (a texel two voxels wide sampled once would put its ray
+        // on the face between two columns).
+        let per_voxel = |w: f64| ((w / vol.voxel_size - 1e-9).ceil() as usize).max(1);
+        let (nsx, nsy) = (gs.texel_samples * per_voxel(cw), gs.texel_samples * per_voxel(ch));
+        let t_band = t_start.elapsed().as_secs_f64();
+        let sband = &sband[..];
+        let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..ty)
+            .into_par_iter()
+            .map(|row| {
+                let mut val = vec![0.0f32; tx * lanes];
+                let mut se = vec![0.0f32; tx * lanes];
+                let mut ss = vec![0.0f32; lanes];
+                let mut ms = vec![0.0f32; batches * lanes];
+                let mut tau0 = vec![0.0f32; lanes];
+                let mut tau1 = vec![0.0f32; lanes];
+                let mut tr0 = vec![0.0f32; lanes];
+                let mut tr1 = vec![0.0f32; lanes];
+                let mut ph = vec![0.0f32; gn];
+                let mut weights: Vec<(u32, [f32; 12])> = Vec::with_capacity(64);
+                for i in 0..tx {
+                    ss.fill(0.0);
+                    ms.fill(0.0);
+                    for a in 0..nsx {
+                        for b in 0..nsy {
+                            let x = (i as f64 + (a as f64 + 0.5) / nsx as f64) * cw;
+                            let yy = (row as f64 + (b as f64 + 0.5) / nsy as f64) * ch;
+                            let o = DVec3::new(x, yy, top);
+                            let d = -wv;
+                            let mut tv = [1.0f64; 3];
+                            let mut have0 = false;
+                            walk(vol, o, d, |idx, t0, t1| {
+                                let st = vol.sigma_t[idx];
+                                if st[0] == 0.0 && st[1] == 0.0 && st[2] == 0.0 {
+                                    have0 = false;
+                                    return true;
+                                }
+                                let len = t1 - t0;
+                                let alb = vol.albedo[idx];
+                                let g = vol.g[idx];
+                                let mut esig = [0.0f64; 3];
+                                let mut wms = [0.0f32; 3];
+                                let mut sig_s = [0.0f32; 3];
+                                for c in 0..3 {
+                                    let sc = st[c] as f64;
+                                    esig[c] = (-sc * len).exp();
+                                    // Integral of T_v over the segment.
+                                    let int = if sc * len > 1e-6 { tv[c] * (1.0 - esig[c]) / sc } else { tv[c] * len };
+                                    sig_s[c] = st[c] * alb[c];
+                                    wms[c] = (int * sig_s[c] as f64) as f32;
+                                }
+                                // Scattered source from the tallied moments: the
+                                // weight of each (band, channel) of this cell, summed
+                                // over the texel's segments in it and applied once.
+                                let q = cells.of_voxel[idx];
+                                let gpow = [1.0f32, g, g * g, g * g * g];
+                                let e = match weights.iter().rposition(|(c, _)| *c == q) {
+                                    Some(e) => e,
+                                    None => {
+                                        weights.push((q, [0.0; 12]));
+                                        weights.len() - 1
+                                    }
+                                };
+                                let wq = &mut weights[e].1;
+                                for l in 0..bands {
+                                    for c in 0..3 {
+                                        wq[l * 3 + c] += wms[c] * gpow[l];
+                                    }
+                                }
+                                // Single scattering from the lattice.
+                                if let Some(lat) = lattice {
+                                    if !have0 {
+                                        lat.lookup(o + d * t0, &mut tau0);
+                                        for (t, x) in tr0.iter_mut().zip(&tau0) {
+                                            *t = exp_neg(*x);
+                                        }
+                                    }
+                                    lat.lookup(o + d * t1, &mut tau1);
+                                    for (t, x) in tr1.iter_mut().zip(&tau1) {
+                                        *t = exp_neg(*x);
+                                    }
+                                    let g2 = g * g;
+                                    let k1 = (1.0 - g2) / (4.0 * std::f32::consts::PI);
+                                    for (p, cl) in ph.iter_mut().zip(&cos_l) {
+                                        let den = 1.0 + g2 - 2.0 * g * cl;
+                                        *p = k1 / (den * den.sqrt());
+                                    }
+                                    let lenf = len as f32;
+                                    for c in 0..3 {
+                                        let f = sig_s[c] * tv[c] as f32 * lenf;
+                                        let es = esig[c] as f32;
+                                        let sl = st[c] * lenf;
+                                        let r = c * gn..(c + 1) * gn;
+                                        // Equal lengths up front, so the loop has no
+                                        // bounds checks and vectorises.
+                                        let acc = &mut ss[r.clone()][..gn];
+                                        let (t0s, t1s) = (&tr0[r.clone()][..gn], &tr1[r.clone()][..gn]);
+                                        let (a0s, a1s) = (&tau0[r.clone()][..gn], &tau1[r][..gn]);
+                                        let ph = &ph[..gn];
+                                        for k in 0..gn {
+                                            // x = a s, a = sigma_t + d tau_l / dt.
+                                            let x = sl + a1s[k] - a0s[k];
+                                            let t0v = t0s[k];
+                                            let small = t0v * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0)));
+                                            let big = (t0v - t1s[k] * es) / x;
+                                            let q = if x.abs() < 1e-2 { small } else { big };
+                                            acc[k] += f * ph[k] * q;
+                                        }
+                                    }
+                                    std::mem::swap(&mut tau0, &mut tau1);
+                                    std::mem::swap(&mut tr0, &mut tr1);
+                                    have0 = true;
+                                }
+                                for c in 0..3 {
+                                    tv[c] *= esig[c];
+                                }
+                                tv[0].max(tv[1]).max(tv[2]) > T_STOP
+                            });
+                        }
+                    }
+                    for (q, wq) in weights.drain(..) {
+                        let q = q as usize;
+                        for bt in 0..batches {
+                            let base = (q * batches + bt) * bands * lanes;
+                            let acc = &mut ms[bt * lanes..(bt + 1) * lanes];
+                            for l in 0..bands {
+                                let src = &sband[base + l * lanes..base + (l + 1) * lanes];
+                                for c in 0..3 {
+                                    let f = wq[l * 3 + c];
+                                    let (dst, sr) = (&mut acc[c * gn..(c + 1) * gn], &src[c * gn..(c + 1) * gn]);
+                                    for (dd, x) in dst.iter_mut().zip(sr) {
+                                        *dd += f * x;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    let inv = 1.0 / (nsx * nsy) as f32;
+                    let bf = batches as f32;
+                    for lane in 0..lanes {
+                        let mean = (0..batches).map(|b| ms[b * lanes + lane]).sum::<f32>() / bf;
+                        let var = (0..batches).map(|b| (ms[b * lanes + lane] - mean).powi(2)).sum::<f32>()
+                            / (bf * (bf - 1.0));
+                        val[i * lanes + lane] = (ss[lane] + mean) * inv;
+                        se[i * lanes + lane] = var.sqrt() * inv;
+                    }
+                }
+                (val, se)
+            })
+            .collect();
+        tracing::trace!(band_s = t_band, rays_s = t_start.elapsed().as_secs_f64() - t_band, "gather view {v}");
+        let mut val = Vec::with_capacity(tx * ty * lanes);
+        let mut se = Vec::with_capacity(tx * ty * lanes);
+        for (a, b) in rows {
+            val.extend(a);
+            se.extend(b);
+        }
+        (val, se)
+    }
+
+    /// Mean and standard error over batches of `[batch][n]` values.
+    fn batch_mean(x: &[f64], batches: usize) -> (Vec<f64>, Vec<f64>) {
+        let n = x.len() / batches;
+        let bf = batches as f64;
+        let mut mean = vec![0.0; n];
+        let mut se = vec![0.0; n];
+        for i in 0..n {
+            let m = (0..batches).map(|b| x[b * n + i]).sum::<f64>() / bf;
+            let v = (0..batches).map(|b| (x[b * n + i] - m).powi(2)).sum::<f64>() / (bf * (bf - 1.0));
+            mean[i] = m;
+            se[i] = v.sqrt();
+        }
+        (mean, se)
+    }
+
+    /// Work ticks of one gather unit: one per wave of photon batches and one
+    /// per view.
+    pub(super) fn gather_ticks(&self, sources: usize) -> u64 {
+        let items = sources * self.settings.gather.batches as usize;
+        let wave = rayon::current_num_threads().max(1) * 2;
+        (items.div_ceil(wave) + self.views.count()) as u64
+    }
+
+    /// `f_shell` and `f_irra` of light group `u` by the gather estimator.
+    pub(super) fn gather_group(
+        &self,
+        u: usize,
+        tick: &(dyn Fn() + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<Vec<LightUnit>, TransportError> {
+        let range = self.group(u);
+        let lights: Vec<DVec3> = range.clone().map(|l| self.lights.direction(l)).collect();
+        let gn = lights.len();
+        let lanes = 3 * gn;
+        let cells = Cells::new(self.vol, self.settings.gather.cell);
+        let sources: Vec<(Source, u64, u64)> =
+            range.clone().map(|l| (Source::Light(self.lights.direction(l)), l as u64, self.settings.photons)).collect();
+        let t0 = std::time::Instant::now();
+        let (moments, down) = self.tally_sources(&cells, &sources, tick, cancel)?;
+        let t1 = std::time::Instant::now();
+        let lattice = Lattice::new(self.vol, &lights, self.settings.gather.lattice);
+        let t2 = std::time::Instant::now();
+        let nt = self.texel_count();
+        let nv = self.views.count();
+        let mut f_shell = vec![vec![0.0f32; nv * nt * 3]; gn];
+        let mut f_shell_se = vec![vec![0.0f32; nv * nt * 3]; gn];
+        let mut sband = Vec::new();
+        for v in 0..nv {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(TransportError::Cancelled);
+            }
+            let (val, se) = self.gather_view(v, &cells, &moments, Some(&lattice), &lights, lanes, &mut sband);
+            for t in 0..nt {
+                for c in 0..3 {
+                    for j in 0..gn {
+                        f_shell[j][(v * nt + t) * 3 + c] = val[t * lanes + c * gn + j];
+                        f_shell_se[j][(v * nt + t) * 3 + c] = se[t * lanes + c * gn + j];
+                    }
+                }
+            }
+            tick();
+        }
+        tracing::debug!(
+            tally_s = (t1 - t0).as_secs_f64(),
+            lattice_s = (t2 - t1).as_secs_f64(),
+            gather_s = t2.elapsed().as_secs_f64(),
+            "gather estimator: light group {u}"
+        );
+        let batches = self.settings.gather.batches as usize;
+        let mut out = Vec::with_capacity(gn);
+        for (j, (l, shell, shell_se)) in
+            range.zip(f_shell.into_iter().zip(f_shell_se)).map(|(l, (a, b))| (l, a, b)).enumerate()
+        {
+            let (direct, direct_se) = self.direct(l as u64, lights[j], false);
+            let (dm, ds) = Self::batch_mean(&down[j], batches);
+            out.push(LightUnit {
+                light: l,
+                f_shell: shell,
+                f_shell_se: shell_se,
+                f_irra: dm.iter().zip(&direct).map(|(a, b)| (a + b) as f32).collect(),
+                f_irra_se: ds.iter().zip(&direct_se).map(|(a, b)| (a * a + b * b).sqrt() as f32).collect(),
+                f_irra_direct: direct.iter().map(|&x| x as f32).collect(),
+                events: 0,
+            });
+        }
+        Ok(out)
+    }
+
+    /// `f_core` and `f_back` by the gather estimator.
+    pub(super) fn gather_core(
+        &self,
+        tick: &(dyn Fn() + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<CoreUnit, TransportError> {
+        let unit = self.group_count() as u64;
+        let cells = Cells::new(self.vol, self.settings.gather.cell);
+        // As many photons as a light group traces: the core pass is one
+        // source, and f_core is as visible as f_shell.
+        let sources = [(Source::Below, 1 << 32, self.settings.photons * self.settings.light_group as u64)];
+        let (moments, down) = self.tally_sources(&cells, &sources, tick, cancel)?;
+        let nt = self.texel_count();
+        let nv = self.views.count();
+        let mut f_core = Vec::with_capacity(nv * nt * 3);
+        let mut f_core_se = Vec::with_capacity(nv * nt * 3);
+        let mut sband = Vec::new();
+        for v in 0..nv {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(TransportError::Cancelled);
+            }
+            let (val, se) = self.gather_view(v, &cells, &moments, None, &[], 3, &mut sband);
+            let (direct, direct_se) = self.direct(unit, self.views.direction(v), true);
+            for t in 0..nt * 3 {
+                f_core.push((val[t] as f64 + direct[t]) as f32);
+                f_core_se.push(((se[t] as f64).powi(2) + direct_se[t].powi(2)).sqrt() as f32);
+            }
+            tick();
+        }
+        let (dm, ds) = Self::batch_mean(&down[0], self.settings.gather.batches as usize);
+        Ok(CoreUnit {
+            f_core,
+            f_core_se,
+            f_back: dm.iter().map(|&x| x as f32).collect(),
+            f_back_se: ds.iter().map(|&x| x as f32).collect(),
+            events: 0,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_matches_std() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let t = i as f32 * 80.0 / 200_000.0;
+            let a = exp_neg(t) as f64;
+            let b = (-(t as f64)).exp();
+            worst = worst.max((a - b).abs() / b);
+        }
+        // The argument's own f32 rounding (ulp 7.6e-6 at |y| = 115) bounds
+        // what any f32 exp can do from an f32 input: a few 1e-6 at t = 80.
+        assert!(worst < 1e-5, "relative error {worst}");
+        assert_eq!(exp_neg(0.0), 1.0);
+    }
+}
+
+#[cfg(test)]
+mod lattice_tests {
+    use super::*;
+    use crate::volume::Voxel;
+
+    /// The lattice's transmittance at random points against exact voxel
+    /// walks, on a volume with two-voxel steps of mesostructure: the error
+    /// falls about as the lattice spacing (its kinks and the faces that
+    /// light runs along make it first order).
+    #[test]
+    fn lattice_error_falls_with_its_spacing() {
+        let mut vol =
+            BaseVolume::filled([8, 8, 6], 0.1, Voxel { sigma_t: [3.0, 5.0, 8.0], albedo: [0.95, 0.9, 0.8], g: 0.3 });
+        for i in 0..8 {
+            for j in 0..8 {
+                for k in 4 + (j * 5) % 3..6 {
+                    vol.set(i, j, k, Voxel::EMPTY);
+                }
+            }
+        }
+        let hemi = crate::hemisphere::Hemisphere::new(4);
+        let lights: Vec<DVec3> = (0..16).map(|l| hemi.direction(l)).collect();
+        let mut errs = vec![];
+        for r in [1usize, 2, 4] {
+            let lat = Lattice::new(&vol, &lights, r);
+            let mut rng = Stream::new(5, 5, 5);
+            let mut out = vec![0.0f32; 48];
+            let (mut num, mut den) = (0.0f64, 0.0f64);
+            let tile = vol.tile_size();
+            for _ in 0..3000 {
+                let p = DVec3::new(rng.next() * tile[0], rng.next() * tile[1], rng.next() * vol.thickness());
+                lat.lookup(p, &mut out);
+                for (l, w) in lights.iter().enumerate() {
+                    let (tr, _) = super::super::march::transmittance_to_exit(&vol, p, *w);
+                    for c in 0..3 {
+                        let a = (-(out[c * 16 + l] as f64)).exp();
+                        num += (a - tr[c]).powi(2);
+                        den += tr[c] * tr[c];
+                    }
+                }
+            }
+            errs.push((num / den).sqrt());
+        }
+        // Measured 0.152, 0.089, 0.052: ratios 0.58 per halving.
+        assert!(errs[0] < 0.2, "{errs:?}");
+        assert!(errs[1] < 0.7 * errs[0] && errs[2] < 0.7 * errs[1], "{errs:?}");
+    }
+}

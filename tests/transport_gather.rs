@@ -1,0 +1,287 @@
+//! The gather estimator (opt-in: `estimator: gather`) against the exact oracles of
+//! PHYSICS.md and against the unbiased photon estimator. Its single
+//! scattering is deterministic, so the oracles that isolate it are exact to
+//! f32 precision; the tallied multiple scattering carries a standard error
+//! (fixed seeds, tolerances a stated multiple of it) and a discretisation
+//! bias, whose allowance is stated where it enters.
+
+use srtf::hemisphere::Hemisphere;
+use srtf::phase::hg;
+use srtf::transport::gather::GatherSettings;
+use srtf::transport::material::Tables;
+use srtf::transport::{Estimator, Precompute, Settings};
+use srtf::volume::{BaseVolume, Voxel};
+use std::sync::atomic::AtomicBool;
+
+fn slab(layers: usize, h: f64, sigma_t: [f32; 3], albedo: [f32; 3], g: f32) -> BaseVolume {
+    BaseVolume::filled([2, 2, layers], h, Voxel { sigma_t, albedo, g })
+}
+
+fn run(vol: &BaseVolume, s: Settings) -> Tables {
+    Precompute::new(vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
+}
+
+fn small(view_n: usize, light_n: usize, photons: u64) -> Settings {
+    Settings {
+        texels: [1, 1],
+        view_n,
+        light_n,
+        photons,
+        light_group: light_n * light_n,
+        direct_samples: 2,
+        seed: 7,
+        estimator: Estimator::Gather,
+        ..Settings::default()
+    }
+}
+
+/// `sqrt(sum (a - b)^2 / sum b^2)`.
+fn rel_rms(a: &[f32], b: &[f32]) -> f64 {
+    let (mut n, mut d) = (0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        n += (*x as f64 - *y as f64).powi(2);
+        d += (*y as f64).powi(2);
+    }
+    (n / d).sqrt()
+}
+
+/// The relative RMS of standard errors `se` against values `x`.
+fn rel_se(x: &[f32], se: &[f32]) -> f64 {
+    rel_rms(&se.iter().zip(x).map(|(s, x)| x + s).collect::<Vec<_>>(), x)
+}
+
+#[test]
+fn the_gather_estimator_is_opt_in_and_old_files_read_as_photon() {
+    // Until its bias is below its noise on every preset, the default stays
+    // the unbiased photon estimator (BENCHMARKS.md, "gather estimator").
+    let s = Settings { estimator: Estimator::Gather, ..Settings::default() };
+    assert_eq!(Settings::default().estimator, Estimator::Photon);
+    // A material file written before the estimator field existed was made by
+    // the photon estimator, and reads back so.
+    let mut j = serde_json::to_value(&s).unwrap();
+    j.as_object_mut().unwrap().remove("estimator");
+    j.as_object_mut().unwrap().remove("gather");
+    let old: Settings = serde_json::from_value(j).unwrap();
+    assert_eq!(old.estimator, Estimator::Photon);
+}
+
+#[test]
+fn pure_absorber_is_exact() {
+    // alpha = 0: f_shell = 0; f_irra = mu_l exp(-sigma d / mu_l); f_core = exp(-sigma d / mu_v).
+    let sigma = [0.5f32, 1.0, 2.0];
+    let d = 4.0 * 0.25;
+    let vol = slab(4, 0.25, sigma, [0.0; 3], 0.3);
+    let t = run(&vol, Settings { texels: [2, 2], ..small(3, 3, 64) });
+    assert!(t.f_shell.iter().all(|&x| x == 0.0));
+    let h = Hemisphere::new(3);
+    for l in 0..h.count() {
+        let mu = h.direction(l).z;
+        for tx in 0..4 {
+            for c in 0..3 {
+                let want = mu * (-(sigma[c] as f64) * d / mu).exp();
+                let got = t.f_irra[(l * 4 + tx) * 3 + c] as f64;
+                assert!((got - want).abs() <= 1e-6 * want + 1e-12, "l={l} c={c} {got} {want}");
+            }
+        }
+    }
+    for v in 0..h.count() {
+        let mu = h.direction(v).z;
+        for c in 0..3 {
+            let want = (-(sigma[c] as f64) * d / mu).exp();
+            let got = t.f_core[v * 12 + c] as f64;
+            assert!((got - want).abs() <= 1e-6 * want + 1e-12, "v={v} {got} {want}");
+        }
+    }
+    assert!(t.f_back.iter().all(|&x| x == 0.0));
+}
+
+#[test]
+fn single_scattering_is_exact_on_a_flat_slab() {
+    // The closed form alpha p mu_l / (mu_l + mu_v) (1 - exp(-sigma d (1/mu_l + 1/mu_v))),
+    // for every texel, view (grazing corners included) and light: on a flat
+    // homogeneous slab the optical depth towards the light is linear, so the
+    // lattice and the segment integral are exact. What is left is f32
+    // arithmetic and the fast exp (1e-5).
+    let (sigma, alpha, g, d) = ([1.0f32, 2.0, 4.0], [0.9f32, 0.6, 0.3], 0.6f32, 0.5);
+    let vol = slab(2, 0.25, sigma, alpha, g);
+    let s = Settings { max_order: 1, texels: [3, 2], ..small(3, 2, 64) };
+    let t = run(&vol, s);
+    let (hv, hl) = (Hemisphere::new(3), Hemisphere::new(2));
+    let mut worst = 0.0f64;
+    for l in 0..hl.count() {
+        let wl = hl.direction(l);
+        for v in 0..hv.count() {
+            let wv = hv.direction(v);
+            for c in 0..3 {
+                let p = hg(-wl.dot(wv), g as f64);
+                let k = sigma[c] as f64 * d * (1.0 / wl.z + 1.0 / wv.z);
+                let want = alpha[c] as f64 * p * wl.z / (wl.z + wv.z) * (1.0 - (-k).exp());
+                for tx in 0..6 {
+                    let i = t.shell_index(l, v, tx, c);
+                    worst = worst.max((t.f_shell[i] as f64 - want).abs() / want);
+                    // Nothing random enters single scattering.
+                    assert_eq!(t.f_shell_se[i], 0.0);
+                }
+            }
+        }
+    }
+    assert!(worst < 5e-5, "worst relative error {worst}");
+}
+
+#[test]
+fn white_furnace_conserves_energy() {
+    // alpha = 1, flat top, d = 2 mfp, g = 0.5: the reflected flux integrated
+    // over the views with the hemisphere's quadrature, plus the mean f_irra,
+    // equals mu_l. The tallied part is unbiased in the cell average; what
+    // the gather adds is the band truncation (g^3 = 0.125 of a band the
+    // radiance barely has) and the piecewise-constant cells.
+    let vol = slab(16, 0.125, [1.0; 3], [1.0; 3], 0.5);
+    let hv = Hemisphere::new(16);
+    let mu_l = Hemisphere::new(1).direction(0).z;
+    for (bands, cell_z, allowance) in [(3, 2, 6e-3), (4, 1, 3e-3)] {
+        let gather = GatherSettings { bands, cell: [1, 1, cell_z], batches: 8, ..GatherSettings::default() };
+        let t = run(&vol, Settings { gather, ..small(16, 1, 40_000) });
+        let (mut r, mut var) = (0.0, 0.0);
+        for v in 0..hv.count() {
+            let w = hv.direction(v).z * hv.weight(v);
+            let i = t.shell_index(0, v, 0, 1);
+            r += t.f_shell[i] as f64 * w;
+            // Views share photons: add their errors linearly (conservative).
+            var += t.f_shell_se[i] as f64 * w;
+        }
+        let se = (var * var + (t.f_irra_se[1] as f64).powi(2)).sqrt();
+        let sum = r + t.f_irra[1] as f64;
+        eprintln!("bands {bands} cell z {cell_z}: R + T = {sum} +- {se}, mu_l = {mu_l}");
+        // 4 standard errors, the 16x16 quadrature (about 1e-3) and the stated
+        // discretisation allowance.
+        assert!((sum - mu_l).abs() < 4.0 * se + 1e-3 + allowance, "R+T = {sum} +- {se}, mu_l = {mu_l}");
+        assert!(se < 5e-3, "se {se}");
+    }
+}
+
+#[test]
+fn deterministic_whatever_the_thread_count() {
+    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
+    let s = Settings { texels: [3, 2], ..small(2, 2, 400) };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| run(&vol, s.clone()));
+    let two = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(|| run(&vol, s.clone()));
+    assert_eq!(one, two);
+    let other = run(&vol, Settings { seed: 8, ..s });
+    assert_ne!(one.f_shell, other.f_shell);
+}
+
+/// A small heterogeneous volume with mesostructure and chromatic
+/// extinction (so each channel takes its own paths).
+fn meso() -> BaseVolume {
+    let mut vol =
+        BaseVolume::filled([8, 8, 6], 0.1, Voxel { sigma_t: [3.0, 5.0, 8.0], albedo: [0.95, 0.9, 0.8], g: 0.3 });
+    for i in 0..8 {
+        for j in 0..8 {
+            let height = 4 + (i * 3 + j * 5) % 3;
+            for k in height..6 {
+                vol.set(i, j, k, Voxel::EMPTY);
+            }
+            if (i + 2 * j) % 5 == 0 && height > 3 {
+                vol.set(i, j, 2, Voxel { sigma_t: [9.0, 2.0, 4.0], albedo: [0.6, 0.98, 0.7], g: 0.1 });
+            }
+        }
+    }
+    vol
+}
+
+#[test]
+fn agrees_with_the_photon_estimator_within_its_discretisation() {
+    // Per entry (4 x 4 texels, 3 x 3 views and lights, three channels), the
+    // gather against the unbiased photon estimator: the RMS difference with
+    // both standard errors removed in quadrature is the gather's bias.
+    let vol = meso();
+    // 4 x 4 directions: none parallel to a voxel face (see below).
+    let base = Settings { texels: [4, 4], ..small(4, 4, 20_000) };
+    let photon =
+        run(&vol, Settings { estimator: Estimator::Photon, batches: 16, photons: 60_000, seed: 3, ..base.clone() });
+    let bias = |t: &Tables| {
+        let e = rel_rms(&t.f_shell, &photon.f_shell);
+        let (a, b) = (rel_se(&t.f_shell, &t.f_shell_se), rel_se(&photon.f_shell, &photon.f_shell_se));
+        ((e * e - a * a - b * b).max(0.0).sqrt(), e, a, b)
+    };
+    let coarse = run(&vol, base.clone());
+    let fine = run(
+        &vol,
+        Settings {
+            gather: GatherSettings { texel_samples: 4, bands: 4, cell: [1, 1, 1], lattice: 3, batches: 4 },
+            ..base.clone()
+        },
+    );
+    let (bc, ec, ac, pc) = bias(&coarse);
+    let (bf, ef, af, _) = bias(&fine);
+    eprintln!(
+        "default: bias {bc:.4} (diff {ec:.4}, own se {ac:.4}, photon se {pc:.4}); refined: bias {bf:.4} (diff {ef:.4}, own se {af:.4})"
+    );
+    let fc = rel_rms(&coarse.f_core, &photon.f_core);
+    // Measured: 0.054 at the defaults, 0.037 refined (f_core 0.076 and
+    // 0.039); allowances of about 1.5x. The bias must fall as the
+    // discretisation is refined, which is what makes the estimator converge.
+    assert!(bc < 0.08, "default-setting bias {bc}");
+    assert!(bf < 0.055 && bf < 0.85 * bc, "refined bias {bf} against {bc}");
+    let fcf = rel_rms(&fine.f_core, &photon.f_core);
+    assert!(fc < 0.11 && fcf < 0.06 && fcf < 0.7 * fc, "f_core {fc} refined {fcf}");
+    // The tables' spatial means, which set a frame's brightness: weighted by
+    // their size (as the relative RMS is), and the worst pair. Measured
+    // 0.048 and 24 % (the most grazing light and view, whose values are
+    // small) on this deliberately hard volume (0.3 to 0.8 optical depths
+    // per voxel, steps of two voxels); allowances of about 1.4x.
+    let h = Hemisphere::new(4);
+    let (mut num, mut den, mut worst) = (0.0, 0.0, 0.0f64);
+    for l in 0..h.count() {
+        for v in 0..h.count() {
+            for c in 0..3 {
+                let mean = |t: &Tables| (0..16).map(|x| t.f_shell[t.shell_index(l, v, x, c)] as f64).sum::<f64>();
+                let (a, b) = (mean(&coarse), mean(&photon));
+                num += (a - b).powi(2);
+                den += b * b;
+                worst = worst.max((a / b - 1.0).abs());
+            }
+        }
+    }
+    let means = (num / den).sqrt();
+    eprintln!("tile means: weighted relative RMS {means:.4}, worst {worst:.4}");
+    assert!(means < 0.07 && worst < 0.35, "tile means {means}, worst {worst}");
+}
+
+#[test]
+fn progress_reaches_the_total_and_cancellation_stops_the_work() {
+    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
+    let s = Settings { texels: [2, 2], light_group: 2, ..small(2, 2, 64) };
+    let pre = Precompute::new(&vol, s).unwrap();
+    let last = std::sync::Mutex::new((0u64, 0u64));
+    pre.run(
+        &|p| {
+            let mut l = last.lock().unwrap();
+            assert!(p.done <= p.total);
+            *l = (l.0.max(p.done), p.total);
+        },
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let (done, total) = *last.lock().unwrap();
+    assert_eq!(done, total);
+    assert_eq!(total, pre.total_batches());
+    let err = pre.run(&|_| {}, &AtomicBool::new(true)).unwrap_err();
+    assert!(matches!(err, srtf::transport::TransportError::Cancelled), "{err}");
+}
+
+#[test]
+fn bad_gather_settings_are_refused_with_the_field_named() {
+    let vol = slab(2, 0.3, [2.0; 3], [0.8; 3], 0.0);
+    let g = GatherSettings::default();
+    for (gather, field) in [
+        (GatherSettings { texel_samples: 0, ..g.clone() }, "texel_samples"),
+        (GatherSettings { bands: 5, ..g.clone() }, "bands"),
+        (GatherSettings { cell: [1, 0, 1], ..g.clone() }, "cell"),
+        (GatherSettings { lattice: 9, ..g.clone() }, "lattice"),
+        (GatherSettings { batches: 1, ..g.clone() }, "batches"),
+    ] {
+        let e = Precompute::new(&vol, Settings { gather, ..small(2, 2, 100) }).err().expect("refused").to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}
