@@ -1,38 +1,23 @@
 //! The gather estimator (opt-in: `estimator: gather`) against the exact oracles of
-//! PHYSICS.md and against the unbiased photon estimator. Its single
+//! PHYSICS.md and against the unbiased photon estimator. (The pure absorber,
+//! thread-count determinism and progress tests in `transport_oracles.rs` run
+//! both estimators.) Its single
 //! scattering is deterministic, so the oracles that isolate it are exact to
 //! f32 precision; the tallied multiple scattering carries a standard error
 //! (fixed seeds, tolerances a stated multiple of it) and a discretisation
 //! bias, whose allowance is stated where it enters.
 
 use srtf::hemisphere::Hemisphere;
-use srtf::phase::hg;
 use srtf::transport::gather::GatherSettings;
 use srtf::transport::material::Tables;
 use srtf::transport::{Estimator, Precompute, Settings};
 use srtf::volume::{BaseVolume, Voxel};
-use std::sync::atomic::AtomicBool;
 
-fn slab(layers: usize, h: f64, sigma_t: [f32; 3], albedo: [f32; 3], g: f32) -> BaseVolume {
-    BaseVolume::filled([2, 2, layers], h, Voxel { sigma_t, albedo, g })
-}
-
-fn run(vol: &BaseVolume, s: Settings) -> Tables {
-    Precompute::new(vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
-}
+mod transport_common;
+use transport_common::{run, single_scattering, slab};
 
 fn small(view_n: usize, light_n: usize, photons: u64) -> Settings {
-    Settings {
-        texels: [1, 1],
-        view_n,
-        light_n,
-        photons,
-        light_group: light_n * light_n,
-        direct_samples: 2,
-        seed: 7,
-        estimator: Estimator::Gather,
-        ..Settings::default()
-    }
+    transport_common::small(Estimator::Gather, view_n, light_n, photons)
 }
 
 /// `sqrt(sum (a - b)^2 / sum b^2)`.
@@ -66,36 +51,6 @@ fn the_gather_estimator_is_opt_in_and_old_files_read_as_photon() {
 }
 
 #[test]
-fn pure_absorber_is_exact() {
-    // alpha = 0: f_shell = 0; f_irra = mu_l exp(-sigma d / mu_l); f_core = exp(-sigma d / mu_v).
-    let sigma = [0.5f32, 1.0, 2.0];
-    let d = 4.0 * 0.25;
-    let vol = slab(4, 0.25, sigma, [0.0; 3], 0.3);
-    let t = run(&vol, Settings { texels: [2, 2], ..small(3, 3, 64) });
-    assert!(t.f_shell.iter().all(|&x| x == 0.0));
-    let h = Hemisphere::new(3);
-    for l in 0..h.count() {
-        let mu = h.direction(l).z;
-        for tx in 0..4 {
-            for c in 0..3 {
-                let want = mu * (-(sigma[c] as f64) * d / mu).exp();
-                let got = t.f_irra[(l * 4 + tx) * 3 + c] as f64;
-                assert!((got - want).abs() <= 1e-6 * want + 1e-12, "l={l} c={c} {got} {want}");
-            }
-        }
-    }
-    for v in 0..h.count() {
-        let mu = h.direction(v).z;
-        for c in 0..3 {
-            let want = (-(sigma[c] as f64) * d / mu).exp();
-            let got = t.f_core[v * 12 + c] as f64;
-            assert!((got - want).abs() <= 1e-6 * want + 1e-12, "v={v} {got} {want}");
-        }
-    }
-    assert!(t.f_back.iter().all(|&x| x == 0.0));
-}
-
-#[test]
 fn single_scattering_is_exact_on_a_flat_slab() {
     // The closed form alpha p mu_l / (mu_l + mu_v) (1 - exp(-sigma d (1/mu_l + 1/mu_v))),
     // for every texel, view (grazing corners included) and light: on a flat
@@ -113,9 +68,7 @@ fn single_scattering_is_exact_on_a_flat_slab() {
         for v in 0..hv.count() {
             let wv = hv.direction(v);
             for c in 0..3 {
-                let p = hg(-wl.dot(wv), g as f64);
-                let k = sigma[c] as f64 * d * (1.0 / wl.z + 1.0 / wv.z);
-                let want = alpha[c] as f64 * p * wl.z / (wl.z + wv.z) * (1.0 - (-k).exp());
+                let want = single_scattering(wl, wv, sigma[c] as f64, alpha[c] as f64, g as f64, d);
                 for tx in 0..6 {
                     let i = t.shell_index(l, v, tx, c);
                     worst = worst.max((t.f_shell[i] as f64 - want).abs() / want);
@@ -157,17 +110,6 @@ fn white_furnace_conserves_energy() {
         assert!((sum - mu_l).abs() < 4.0 * se + 1e-3 + allowance, "R+T = {sum} +- {se}, mu_l = {mu_l}");
         assert!(se < 5e-3, "se {se}");
     }
-}
-
-#[test]
-fn deterministic_whatever_the_thread_count() {
-    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
-    let s = Settings { texels: [3, 2], ..small(2, 2, 400) };
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| run(&vol, s.clone()));
-    let two = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(|| run(&vol, s.clone()));
-    assert_eq!(one, two);
-    let other = run(&vol, Settings { seed: 8, ..s });
-    assert_ne!(one.f_shell, other.f_shell);
 }
 
 /// A small heterogeneous volume with mesostructure and chromatic
@@ -246,28 +188,6 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
     let means = (num / den).sqrt();
     eprintln!("tile means: weighted relative RMS {means:.4}, worst {worst:.4}");
     assert!(means < 0.07 && worst < 0.35, "tile means {means}, worst {worst}");
-}
-
-#[test]
-fn progress_reaches_the_total_and_cancellation_stops_the_work() {
-    let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
-    let s = Settings { texels: [2, 2], light_group: 2, ..small(2, 2, 64) };
-    let pre = Precompute::new(&vol, s).unwrap();
-    let last = std::sync::Mutex::new((0u64, 0u64));
-    pre.run(
-        &|p| {
-            let mut l = last.lock().unwrap();
-            assert!(p.done <= p.total);
-            *l = (l.0.max(p.done), p.total);
-        },
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    let (done, total) = *last.lock().unwrap();
-    assert_eq!(done, total);
-    assert_eq!(total, pre.total_batches());
-    let err = pre.run(&|_| {}, &AtomicBool::new(true)).unwrap_err();
-    assert!(matches!(err, srtf::transport::TransportError::Cancelled), "{err}");
 }
 
 #[test]

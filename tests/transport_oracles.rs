@@ -3,38 +3,19 @@
 //! standard error the estimator reports.
 
 use srtf::hemisphere::Hemisphere;
-use srtf::phase::hg;
 use srtf::stats::{ZStats, max_z_bound};
 use srtf::transport::material::Tables;
-use srtf::transport::{Precompute, Settings};
+use srtf::transport::{Estimator, Precompute, Settings};
 use srtf::volume::{BaseVolume, Voxel};
 use std::sync::atomic::AtomicBool;
 
-fn slab(layers: usize, h: f64, sigma_t: [f32; 3], albedo: [f32; 3], g: f32) -> BaseVolume {
-    BaseVolume::filled([2, 2, layers], h, Voxel { sigma_t, albedo, g })
-}
+mod transport_common;
+use transport_common::{run, single_scattering, slab};
 
-fn run(vol: &BaseVolume, s: Settings) -> Tables {
-    Precompute::new(vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
-}
-
-/// Small settings; every light of the grid in one group (photons shared by
-/// multiple importance sampling), the default's way of working.
+/// Small settings of the photon estimator (the unbiased one, whose reported
+/// errors set these tests' tolerances).
 fn small(view_n: usize, light_n: usize, photons: u64) -> Settings {
-    Settings {
-        texels: [1, 1],
-        view_n,
-        light_n,
-        photons,
-        light_group: light_n * light_n,
-        batches: 16,
-        direct_samples: 2,
-        seed: 7,
-        max_order: 0,
-        // The unbiased estimator: these tolerances are set by its reported errors.
-        estimator: srtf::transport::Estimator::Photon,
-        gather: Default::default(),
-    }
+    transport_common::small(Estimator::Photon, view_n, light_n, photons)
 }
 
 #[test]
@@ -43,30 +24,32 @@ fn pure_absorber_is_exact() {
     let sigma = [0.5f32, 1.0, 2.0];
     let d = 4.0 * 0.25;
     let vol = slab(4, 0.25, sigma, [0.0; 3], 0.3);
-    let s = Settings { texels: [2, 2], ..small(3, 3, 64) };
-    let t = run(&vol, s);
-    assert!(t.f_shell.iter().all(|&x| x == 0.0));
-    let h = Hemisphere::new(3);
-    for l in 0..h.count() {
-        let mu = h.direction(l).z;
-        for tx in 0..4 {
-            for c in 0..3 {
-                let want = mu * (-(sigma[c] as f64) * d / mu).exp();
-                let got = t.f_irra[(l * 4 + tx) * 3 + c] as f64;
-                // f32 storage: relative 1e-6.
-                assert!((got - want).abs() <= 1e-6 * want + 1e-12, "l={l} c={c} {got} {want}");
+    for estimator in [Estimator::Photon, Estimator::Gather] {
+        let s = Settings { texels: [2, 2], estimator, ..small(3, 3, 64) };
+        let t = run(&vol, s);
+        assert!(t.f_shell.iter().all(|&x| x == 0.0));
+        let h = Hemisphere::new(3);
+        for l in 0..h.count() {
+            let mu = h.direction(l).z;
+            for tx in 0..4 {
+                for c in 0..3 {
+                    let want = mu * (-(sigma[c] as f64) * d / mu).exp();
+                    let got = t.f_irra[(l * 4 + tx) * 3 + c] as f64;
+                    // f32 storage: relative 1e-6.
+                    assert!((got - want).abs() <= 1e-6 * want + 1e-12, "l={l} c={c} {got} {want}");
+                }
             }
         }
-    }
-    for v in 0..h.count() {
-        let mu = h.direction(v).z;
-        for c in 0..3 {
-            let want = (-(sigma[c] as f64) * d / mu).exp();
-            let got = t.f_core[v * 12 + c] as f64;
-            assert!((got - want).abs() <= 1e-6 * want + 1e-12, "v={v} {got} {want}");
+        for v in 0..h.count() {
+            let mu = h.direction(v).z;
+            for c in 0..3 {
+                let want = (-(sigma[c] as f64) * d / mu).exp();
+                let got = t.f_core[v * 12 + c] as f64;
+                assert!((got - want).abs() <= 1e-6 * want + 1e-12, "v={v} {got} {want}");
+            }
         }
+        assert!(t.f_back.iter().all(|&x| x == 0.0));
     }
-    assert!(t.f_back.iter().all(|&x| x == 0.0));
 }
 
 #[test]
@@ -85,9 +68,7 @@ fn single_scattering_matches_the_closed_form() {
             for v in 0..hv.count() {
                 let wv = hv.direction(v);
                 for c in 0..3 {
-                    let p = hg(-wl.dot(wv), g as f64);
-                    let k = sigma[c] as f64 * d * (1.0 / wl.z + 1.0 / wv.z);
-                    let want = alpha[c] as f64 * p * wl.z / (wl.z + wv.z) * (1.0 - (-k).exp());
+                    let want = single_scattering(wl, wv, sigma[c] as f64, alpha[c] as f64, g as f64, d);
                     for tx in 0..16 {
                         let i = t.shell_index(l, v, tx, c);
                         a.push(t.f_shell[i] as f64);
@@ -204,12 +185,14 @@ fn spatially_averaged_f_shell_is_reciprocal() {
 #[test]
 fn deterministic_whatever_the_thread_count() {
     let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
-    let s = Settings { texels: [3, 2], ..small(2, 2, 400) };
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| run(&vol, s.clone()));
-    let two = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(|| run(&vol, s.clone()));
-    assert_eq!(one, two);
-    let other = run(&vol, Settings { seed: 8, ..s });
-    assert_ne!(one.f_shell, other.f_shell);
+    for estimator in [Estimator::Photon, Estimator::Gather] {
+        let s = Settings { texels: [3, 2], estimator, ..small(2, 2, 400) };
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| run(&vol, s.clone()));
+        let two = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(|| run(&vol, s.clone()));
+        assert_eq!(one, two, "{estimator:?}");
+        let other = run(&vol, Settings { seed: 8, ..s });
+        assert_ne!(one.f_shell, other.f_shell, "{estimator:?}");
+    }
 }
 
 #[test]
@@ -259,10 +242,7 @@ fn bilinear_lookup_error_of_the_parameterisation() {
     // in both the view and the light direction, against the exact value at
     // off-grid directions from the pole to mu = 0.05. No Monte Carlo: this
     // is the interpolation error of the tables alone.
-    let f = |wv: glam::DVec3, wl: glam::DVec3| {
-        let k = 2.0 * (1.0 / wl.z + 1.0 / wv.z);
-        0.9 * hg(-wl.dot(wv), 0.3) * wl.z / (wl.z + wv.z) * (1.0 - (-k).exp())
-    };
+    let f = |wv: glam::DVec3, wl: glam::DVec3| single_scattering(wl, wv, 1.0, 0.9, 0.3, 2.0);
     let dir = |mu: f64, phi: f64| {
         let s = (1.0 - mu * mu).sqrt();
         glam::DVec3::new(s * phi.cos(), s * phi.sin(), mu)
@@ -356,24 +336,26 @@ fn checkpointed_units_resume_to_the_same_result() {
 #[test]
 fn progress_reaches_the_total_and_cancellation_stops_the_work() {
     let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);
-    let s = Settings { texels: [2, 2], light_group: 2, ..small(2, 2, 64) };
-    let pre = Precompute::new(&vol, s).unwrap();
-    let last = std::sync::Mutex::new((0u64, 0u64));
-    pre.run(
-        &|p| {
-            let mut l = last.lock().unwrap();
-            assert!(p.done <= p.total);
-            *l = (l.0.max(p.done), p.total);
-        },
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    let (done, total) = *last.lock().unwrap();
-    assert_eq!(done, total);
-    assert_eq!(total, pre.total_batches());
-    // A cancel flag set before (or while) the work runs ends it with Cancelled.
-    let err = pre.run(&|_| {}, &AtomicBool::new(true)).unwrap_err();
-    assert!(matches!(err, srtf::transport::TransportError::Cancelled), "{err}");
+    for estimator in [Estimator::Photon, Estimator::Gather] {
+        let s = Settings { texels: [2, 2], light_group: 2, estimator, ..small(2, 2, 64) };
+        let pre = Precompute::new(&vol, s).unwrap();
+        let last = std::sync::Mutex::new((0u64, 0u64));
+        pre.run(
+            &|p| {
+                let mut l = last.lock().unwrap();
+                assert!(p.done <= p.total);
+                *l = (l.0.max(p.done), p.total);
+            },
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        let (done, total) = *last.lock().unwrap();
+        assert_eq!(done, total);
+        assert_eq!(total, pre.total_batches());
+        // A cancel flag set before (or while) the work runs ends it with Cancelled.
+        let err = pre.run(&|_| {}, &AtomicBool::new(true)).unwrap_err();
+        assert!(matches!(err, srtf::transport::TransportError::Cancelled), "{err}");
+    }
 }
 
 #[test]

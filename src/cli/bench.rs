@@ -9,7 +9,6 @@
 
 use anyhow::Result;
 use srtf::stats::relative_rms;
-use srtf::transport::gather::GatherSettings;
 use srtf::transport::material::Tables;
 use srtf::transport::{Estimator, Precompute, Settings};
 use srtf::volume::presets::{PresetSpec, build};
@@ -53,18 +52,9 @@ pub struct Args {
     /// quadrature.
     #[arg(long)]
     pub unbiased_file: Option<std::path::PathBuf>,
-    /// Gather estimator: view rays per texel side.
-    #[arg(long, default_value_t = GatherSettings::default().texel_samples)]
-    pub texel_samples: usize,
-    /// Gather estimator: SH bands of the tallied moments.
-    #[arg(long, default_value_t = GatherSettings::default().bands)]
-    pub bands: usize,
-    /// Gather estimator: voxels per tally cell, x,y,z.
-    #[arg(long, value_delimiter = ',', default_value = "2,2,2")]
-    pub cell: Vec<usize>,
-    /// Gather estimator: lattice points per voxel side.
-    #[arg(long, default_value_t = GatherSettings::default().lattice)]
-    pub lattice: usize,
+    /// Settings of the gather estimator.
+    #[command(flatten)]
+    pub gather: super::precompute::GatherArgs,
 }
 
 /// An estimator on the command line.
@@ -102,18 +92,11 @@ fn as_f64(v: &[f32]) -> Vec<f64> {
 pub fn run(a: Args) -> Result<()> {
     let spec: PresetSpec = serde_json::from_str(&a.preset)?;
     let vol = build(&spec)?;
-    anyhow::ensure!(a.cell.len() == 3, "--cell takes three numbers, x,y,z");
     let base = Settings {
         texels: [a.texels, a.texels],
         view_n: a.directions,
         light_n: a.directions,
-        gather: GatherSettings {
-            texel_samples: a.texel_samples,
-            bands: a.bands,
-            cell: [a.cell[0], a.cell[1], a.cell[2]],
-            lattice: a.lattice,
-            ..GatherSettings::default()
-        },
+        gather: a.gather.settings()?,
         ..Settings::default()
     };
     let go = |photons: u64, group: usize, seed: u64, est: EstimatorArg| -> Result<(Tables, f64)> {

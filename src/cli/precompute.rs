@@ -67,7 +67,29 @@ pub struct Args {
     /// measured discretisation bias).
     #[arg(long, value_enum, default_value = "photon")]
     pub estimator: super::bench::EstimatorArg,
-    /// Gather estimator: view rays per texel side.
+    /// Settings of the gather estimator.
+    #[command(flatten)]
+    pub gather: GatherArgs,
+    /// Seed of the transport's random streams.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Save every finished work unit under this directory and reuse the ones
+    /// already there: an interrupted run resumes where it stopped.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also write a PNG montage of f_shell for the most normal view, one tile
+    /// per light direction laid out like the light grid.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+}
+
+/// The gather estimator's settings on the command line.
+#[derive(clap::Args, Debug)]
+pub struct GatherArgs {
+    /// Gather estimator: view rays per voxel side within a texel.
     #[arg(long, default_value_t = GatherSettings::default().texel_samples)]
     pub texel_samples: usize,
     /// Gather estimator: SH bands of the tallied radiance moments.
@@ -83,20 +105,23 @@ pub struct Args {
     /// Gather estimator: independent photon batches (standard errors).
     #[arg(long, default_value_t = GatherSettings::default().batches)]
     pub gather_batches: u32,
-    /// Seed of the transport's random streams.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Save every finished work unit under this directory and reuse the ones
-    /// already there: an interrupted run resumes where it stopped.
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
-    /// Worker threads (default: all cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Also write a PNG montage of f_shell for the most normal view, one tile
-    /// per light direction laid out like the light grid.
-    #[arg(long)]
-    pub png: Option<PathBuf>,
+}
+
+impl GatherArgs {
+    /// The settings these arguments give.
+    pub fn settings(&self) -> Result<GatherSettings> {
+        let cell = match self.cell[..] {
+            [x, y, z] => [x, y, z],
+            _ => bail!("--cell takes three numbers, x,y,z"),
+        };
+        Ok(GatherSettings {
+            texel_samples: self.texel_samples,
+            bands: self.bands,
+            cell,
+            lattice: self.lattice,
+            batches: self.gather_batches,
+        })
+    }
 }
 
 /// Loads the base volume the arguments name.
@@ -146,16 +171,7 @@ pub fn run(a: Args) -> Result<()> {
         light_group: a.light_group,
         seed: a.seed,
         estimator: a.estimator.into(),
-        gather: GatherSettings {
-            texel_samples: a.texel_samples,
-            bands: a.bands,
-            cell: match a.cell[..] {
-                [x, y, z] => [x, y, z],
-                _ => bail!("--cell takes three numbers, x,y,z"),
-            },
-            lattice: a.lattice,
-            batches: a.gather_batches,
-        },
+        gather: a.gather.settings()?,
         ..Settings::default()
     };
     let pre = Precompute::new(&vol, settings.clone())?;
