@@ -204,4 +204,10 @@ fn bad_gather_settings_are_refused_with_the_field_named() {
         let e = Precompute::new(&vol, Settings { gather, ..small(2, 2, 100) }).err().expect("refused").to_string();
         assert!(e.contains(field), "{e}");
     }
+    // A volume whose tallies would not fit in memory is refused before any
+    // work, with what to lower.
+    // (128 x 128 x 64 voxels, 64 lights: 1.4e9 values.)
+    let big = BaseVolume::filled([128, 128, 64], 0.05, Voxel { sigma_t: [1.0; 3], albedo: [0.5; 3], g: 0.0 });
+    let e = Precompute::new(&big, small(2, 8, 100)).err().expect("refused").to_string();
+    assert!(e.contains("light_group") && e.contains("4 GiB"), "{e}");
 }

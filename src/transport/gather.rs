@@ -105,6 +105,19 @@ impl GatherSettings {
     }
 }
 
+/// The f32 values a light group's unit holds at once: the tallied moments
+/// (`cells x batches x bands^2 x lanes`, and their per-view band sums) and
+/// the lattice (`points x lanes`).
+pub fn memory_floats(dims: [usize; 3], s: &super::Settings) -> u64 {
+    let g = &s.gather;
+    let cells = (dims[0].div_ceil(g.cell[0]) * dims[1].div_ceil(g.cell[1]) * dims[2].div_ceil(g.cell[2])) as u64;
+    let lanes = 3 * s.light_group as u64;
+    let moments = cells * g.batches as u64 * (g.bands * g.bands + g.bands) as u64 * lanes;
+    let r = g.lattice as u64;
+    let lattice = dims[0] as u64 * r * dims[1] as u64 * r * (dims[2] as u64 * r + 1) * lanes;
+    moments + lattice
+}
+
 /// Optical depth beyond which a walk towards a light stops (transmittance
 /// below 1e-13, far below f32 precision of any tabulated value).
 const TAU_STOP: f64 = 30.0;

@@ -254,6 +254,16 @@ impl<'a> Precompute<'a> {
     pub fn new(vol: &'a BaseVolume, settings: Settings) -> Result<Precompute<'a>, TransportError> {
         vol.validate()?;
         settings.validate()?;
+        if settings.estimator == Estimator::Gather {
+            let floats = gather::memory_floats(vol.dims, &settings);
+            if floats > MAX_ACCUMULATOR as u64 {
+                return Err(TransportError::Settings(format!(
+                    "gather: this volume, light_group and gather.cell/bands/batches/lattice need {floats} f32 values \
+                     of tallies and lattice, over the limit of 2^30 (4 GiB): lower light_group or gather.batches, \
+                     or raise gather.cell"
+                )));
+            }
+        }
         let views = Hemisphere::new(settings.view_n);
         let lights = Hemisphere::new(settings.light_n);
         let view_dirs = views.directions().into_iter().map(|d| (d, 1.0 / d.z)).collect();
