@@ -283,6 +283,8 @@ enum Source {
 struct Batch {
     moments: Vec<f32>,
     down: Vec<f64>,
+    /// Scattering events traced (for throughput reports).
+    events: u64,
 }
 
 /// The channel sets that share one path: all three on a volume whose
@@ -355,6 +357,7 @@ impl Precompute<'_> {
         let n = hi - lo;
         let k = (n as f64).sqrt().floor().max(1.0) as u64;
         let mut y = [0.0f64; 16];
+        let mut events = 0u64;
         for path in lo..hi {
             let mut rng = Stream::new(s.seed, stream, path);
             let st = path - lo;
@@ -399,6 +402,7 @@ impl Precompute<'_> {
                     }
                     Flight::Collide(q, idx) => {
                         scatters += 1;
+                        events += 1;
                         if max_order > 0 && scatters > max_order {
                             break;
                         }
@@ -426,7 +430,7 @@ impl Precompute<'_> {
                 }
             }
         }
-        Batch { moments, down }
+        Batch { moments, down, events }
     }
 
     /// Tallies every source's photons: returns the moments of all sources
@@ -440,7 +444,7 @@ impl Precompute<'_> {
         sources: &[(Source, u64, u64)],
         tick: &(dyn Fn() + Sync),
         cancel: &AtomicBool,
-    ) -> Result<(Vec<f32>, Vec<Vec<f64>>), TransportError> {
+    ) -> Result<(Vec<f32>, Vec<Vec<f64>>, u64), TransportError> {
         let s = &self.settings;
         let gs = &s.gather;
         let nb = gs.bands * gs.bands;
@@ -453,6 +457,7 @@ impl Precompute<'_> {
         let sets = channel_sets(self.vol);
         let mut moments = vec![0.0f32; cells.count * batches as usize * nb * lanes];
         let mut down = vec![vec![0.0f64; batches as usize * nt * 3]; gn];
+        let mut events = 0u64;
         // Work items (source, batch), in waves of the thread count so that
         // only a wave's private tallies are held at once.
         let items: Vec<(usize, u64)> = (0..gn).flat_map(|j| (0..batches).map(move |b| (j, b))).collect();
@@ -475,6 +480,7 @@ impl Precompute<'_> {
                             Some(mut a) => {
                                 a.moments.iter_mut().zip(&one.moments).for_each(|(x, y)| *x += y);
                                 a.down.iter_mut().zip(&one.down).for_each(|(x, y)| *x += y);
+                                a.events += one.events;
                                 a
                             }
                         });
@@ -483,6 +489,7 @@ impl Precompute<'_> {
                 })
                 .collect();
             for (&(j, b), batch) in chunk.iter().zip(done) {
+                events += batch.events;
                 let photons = sources[j].2;
                 let n = ((b + 1) * photons / batches - b * photons / batches) as f64;
                 // Flux per photon (unit E_perp, or unit radiance below).
@@ -512,7 +519,7 @@ impl Precompute<'_> {
             }
             tick();
         }
-        Ok((moments, down))
+        Ok((moments, down, events))
     }
 
     /// Gathers the radiance leaving every texel towards view `v` for every
@@ -765,7 +772,7 @@ impl Precompute<'_> {
         let sources: Vec<(Source, u64, u64)> =
             range.clone().map(|l| (Source::Light(self.lights.direction(l)), l as u64, self.settings.photons)).collect();
         let t0 = std::time::Instant::now();
-        let (moments, down) = self.tally_sources(&cells, &sources, tick, cancel)?;
+        let (moments, down, events) = self.tally_sources(&cells, &sources, tick, cancel)?;
         let t1 = std::time::Instant::now();
         let lattice = Lattice::new(self.vol, &lights, self.settings.gather.lattice);
         let t2 = std::time::Instant::now();
@@ -809,7 +816,7 @@ impl Precompute<'_> {
                 f_irra: dm.iter().zip(&direct).map(|(a, b)| (a + b) as f32).collect(),
                 f_irra_se: ds.iter().zip(&direct_se).map(|(a, b)| (a * a + b * b).sqrt() as f32).collect(),
                 f_irra_direct: direct.iter().map(|&x| x as f32).collect(),
-                events: 0,
+                events: if j == 0 { events } else { 0 },
             });
         }
         Ok(out)
@@ -826,7 +833,7 @@ impl Precompute<'_> {
         // As many photons as a light group traces: the core pass is one
         // source, and f_core is as visible as f_shell.
         let sources = [(Source::Below, 1 << 32, self.settings.photons * self.settings.light_group as u64)];
-        let (moments, down) = self.tally_sources(&cells, &sources, tick, cancel)?;
+        let (moments, down, events) = self.tally_sources(&cells, &sources, tick, cancel)?;
         let nt = self.texel_count();
         let nv = self.views.count();
         let mut f_core = Vec::with_capacity(nv * nt * 3);
@@ -850,7 +857,7 @@ impl Precompute<'_> {
             f_core_se,
             f_back: dm.iter().map(|&x| x as f32).collect(),
             f_back_se: ds.iter().map(|&x| x as f32).collect(),
-            events: 0,
+            events,
         })
     }
 }
