@@ -53,6 +53,7 @@ use super::march::{Exit, walk};
 use super::{CoreUnit, LightUnit, Precompute, TransportError};
 use crate::phase::sample_hg;
 use crate::sampling::{Stream, cosine_hemisphere};
+use crate::stats::BatchStats;
 use crate::volume::BaseVolume;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -324,24 +325,13 @@ fn flight(vol: &BaseVolume, p: DVec3, d: DVec3, e: usize, rng: &mut Stream, mut 
         seg(idx, len);
         t1 < limit
     });
-    match (hit, exit) {
-        (Some((t, idx)), _) => Flight::Collide(p + d * t, idx),
-        (None, Exit::Stopped) => Flight::Escape(Exit::Stopped, p + d * t_end),
-        (None, exit) => Flight::Escape(exit, p + d * t_end),
+    match hit {
+        Some((t, idx)) => Flight::Collide(p + d * t, idx),
+        None => Flight::Escape(exit, p + d * t_end),
     }
 }
 
 impl Precompute<'_> {
-    fn texel_of(&self, q: DVec3) -> usize {
-        let [tx, ty] = self.settings.texels;
-        let tile = self.vol.tile_size();
-        let fx = (q.x / tile[0]).rem_euclid(1.0);
-        let fy = (q.y / tile[1]).rem_euclid(1.0);
-        let i = ((fx * tx as f64) as usize).min(tx - 1);
-        let j = ((fy * ty as f64) as usize).min(ty - 1);
-        j * tx + i
-    }
-
     /// Traces photons `lo..hi` of one source into one batch.
     #[allow(clippy::too_many_arguments)]
     fn tally_batch(&self, cells: &Cells, src: Source, stream: u64, lo: u64, hi: u64, chans: &[usize]) -> Batch {
@@ -393,7 +383,7 @@ impl Precompute<'_> {
                 match fl {
                     Flight::Escape(exit, q) => {
                         if exit == Exit::Bottom && scatters >= 1 && (max_order == 0 || scatters <= max_order) {
-                            let t = self.texel_of(q);
+                            let t = super::photon::texel_index(q, tile, s.texels);
                             for &c in chans {
                                 down[t * 3 + c] += w[c];
                             }
@@ -737,16 +727,9 @@ impl Precompute<'_> {
     /// Mean and standard error over batches of `[batch][n]` values.
     fn batch_mean(x: &[f64], batches: usize) -> (Vec<f64>, Vec<f64>) {
         let n = x.len() / batches;
-        let bf = batches as f64;
-        let mut mean = vec![0.0; n];
-        let mut se = vec![0.0; n];
-        for i in 0..n {
-            let m = (0..batches).map(|b| x[b * n + i]).sum::<f64>() / bf;
-            let v = (0..batches).map(|b| (x[b * n + i] - m).powi(2)).sum::<f64>() / (bf * (bf - 1.0));
-            mean[i] = m;
-            se[i] = v.sqrt();
-        }
-        (mean, se)
+        let mut stats = BatchStats::new(n);
+        x.chunks_exact(n).for_each(|b| stats.add(b));
+        stats.finish()
     }
 
     /// Work ticks of one gather unit: one per wave of photon batches and one

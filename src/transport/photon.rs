@@ -148,15 +148,22 @@ pub struct Tally<'a> {
     pub down: &'a mut [f64],
 }
 
+/// Texel index (`ty * TX + tx`) of a point on a plane, x and y wrapped into
+/// a tile of size `tile` split into `texels`.
+#[inline]
+pub fn texel_index(p: DVec3, tile: [f64; 2], texels: [usize; 2]) -> usize {
+    let fx = (p.x / tile[0]).rem_euclid(1.0);
+    let fy = (p.y / tile[1]).rem_euclid(1.0);
+    let i = ((fx * texels[0] as f64) as usize).min(texels[0] - 1);
+    let j = ((fy * texels[1] as f64) as usize).min(texels[1] - 1);
+    j * texels[0] + i
+}
+
 impl Tally<'_> {
     /// Texel index of a point on a plane (x, y wrapped into the tile).
     #[inline]
     pub fn texel(&self, p: DVec3) -> usize {
-        let fx = (p.x / self.tile[0]).rem_euclid(1.0);
-        let fy = (p.y / self.tile[1]).rem_euclid(1.0);
-        let i = ((fx * self.texels[0] as f64) as usize).min(self.texels[0] - 1);
-        let j = ((fy * self.texels[1] as f64) as usize).min(self.texels[1] - 1);
-        j * self.texels[0] + i
+        texel_index(p, self.tile, self.texels)
     }
 }
 
