@@ -6,15 +6,23 @@
 // `vertex.wgsl` interpolated barycentrically:
 //   local:       sum_l [f_shell(t, w_v, w_l) V_l + f_core(t, w_v) max(0, L_c(w_l))] E_l
 //   environment: sum_i c_i(t, w_v) (M_T L)_i + f_core(t, w_v) max(0, sum_k c_k L_k)
-// It runs over the covered pixels only, as `compact.wgsl` lists them. Compressed arrays are storage buffers of
-// the packed codes (`srtf::compress::quant`), decoded here: on a software
-// rasteriser a buffer load is far cheaper than a texture fetch.
+// It runs over the covered pixels only, as `compact.wgsl` lists them.
+// Compressed arrays are the packed codes (`srtf::compress::quant`), fetched
+// as words and decoded here: an unfiltered fetch of a word, not a filtered
+// sample of a texture format (on llvmpipe a filtered f16 sample cost about
+// 30 ms a frame).
 #import shared/render.wgsl
 
 @group(0) @binding(0) var<storage, read> frame: Frame;
-@group(0) @binding(1) var<storage, read> vertices: array<Vertex>;
-@group(0) @binding(2) var<storage, read> indices: array<u32>;
-@group(0) @binding(3) var<storage, read> shading: array<vec4<f32>>;
+// The object's vertices (four texels each, `Vertex`), its triangles (the
+// three vertex indices of triangle t in texel t) and the vertex pass's
+// per-vertex terms (vec4 `v * stride + i`), as linear textures
+// (`linear_texel`): on llvmpipe these texel fetches are gathers, where the
+// same loads from storage buffers were per-lane loops, about 50 words a
+// pixel.
+@group(0) @binding(1) var vertex_tex: texture_2d<f32>;
+@group(0) @binding(2) var triangle_tex: texture_2d<u32>;
+@group(0) @binding(3) var shading_tex: texture_2d<f32>;
 @group(0) @binding(4) var vis_triangle: texture_2d<u32>;
 @group(0) @binding(5) var vis_bary: texture_2d<f32>;
 @group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
@@ -26,8 +34,14 @@
 
 @group(1) @binding(0) var<storage, read> material: Material;
 // The packed codes of the four arrays (maps, weights, shell SH, core), one
-// after the other from the words `material.code_base`.
-@group(1) @binding(1) var<storage, read> codes: array<u32>;
+// after the other from the words `material.code_base`: a linear texture of
+// words (`linear_texel`), read with texel fetches (gathers on llvmpipe,
+// where storage-buffer loads were per-lane loops).
+@group(1) @binding(1) var codes: texture_2d<u32>;
+
+fn code(i: u32) -> u32 {
+    return textureLoad(codes, linear_texel(i), 0).x;
+}
 // Per RGBA layer of each array, its four maps' scales then their offsets:
 // in a uniform buffer when they fit (`PARAMS_UNIFORM`; on llvmpipe a
 // uniform load is a plain gather, a storage-buffer load a per-lane loop
@@ -141,13 +155,13 @@ fn fetch(a: u32, t: u32) -> vec4<f32> {
     }
     let n = words(f);
     let b = base + n * t;
-    var w = vec4<u32>(codes[b], 0u, 0u, 0u);
+    var w = vec4<u32>(code(b), 0u, 0u, 0u);
     if n > 1u {
-        w.y = codes[b + 1u];
+        w.y = code(b + 1u);
     }
     if n > 2u {
-        w.z = codes[b + 2u];
-        w.w = codes[b + 3u];
+        w.z = code(b + 2u);
+        w.w = code(b + 3u);
     }
     return decode(f, w);
 }
@@ -335,7 +349,22 @@ fn light_coeff(i: u32, n: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: 
     if i >= n {
         return vec3<f32>(0.0);
     }
-    return shading[i0 * stride + i].xyz * b.x + shading[i1 * stride + i].xyz * b.y + shading[i2 * stride + i].xyz * b.z;
+    return shading_at(i0 * stride + i) * b.x + shading_at(i1 * stride + i) * b.y + shading_at(i2 * stride + i) * b.z;
+}
+
+// Per-vertex term `i` (vec4 `v * stride + k`) of the vertex pass, RGB.
+fn shading_at(i: u32) -> vec3<f32> {
+    return textureLoad(shading_tex, linear_texel(i), 0).xyz;
+}
+
+// Vertex v of the object.
+fn vertex(v: u32) -> Vertex {
+    return Vertex(
+        textureLoad(vertex_tex, linear_texel(4u * v), 0),
+        textureLoad(vertex_tex, linear_texel(4u * v + 1u), 0),
+        textureLoad(vertex_tex, linear_texel(4u * v + 2u), 0),
+        textureLoad(vertex_tex, linear_texel(4u * v + 3u), 0),
+    );
 }
 
 // Whether light `l` reaches the world point `p` (normal offset along the
@@ -369,12 +398,13 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let bary = textureLoad(vis_bary, id.xy, 0).xy;
     let b = vec3<f32>(1.0 - bary.x - bary.y, bary.x, bary.y);
     let t = tri - 1u;
-    let i0 = indices[3u * t];
-    let i1 = indices[3u * t + 1u];
-    let i2 = indices[3u * t + 2u];
-    let v0 = vertices[i0];
-    let v1 = vertices[i1];
-    let v2 = vertices[i2];
+    let corners = textureLoad(triangle_tex, linear_texel(t), 0);
+    let i0 = corners.x;
+    let i1 = corners.y;
+    let i2 = corners.z;
+    let v0 = vertex(i0);
+    let v1 = vertex(i1);
+    let v2 = vertex(i2);
     let p = v0.position.xyz * b.x + v1.position.xyz * b.y + v2.position.xyz * b.z;
     var n_geom = cross(v1.position.xyz - v0.position.xyz, v2.position.xyz - v0.position.xyz);
     if dot(n_geom, n_geom) > 0.0 {
@@ -422,8 +452,8 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     r += views.weights[c] * shell_local_at(texel, views.samples[c], ls);
                 }
             }
-            let lc = shading[i0 * stride + l].xyz * b.x + shading[i1 * stride + l].xyz * b.y
-                + shading[i2 * stride + l].xyz * b.z;
+            let lc = shading_at(i0 * stride + l) * b.x + shading_at(i1 * stride + l) * b.y
+                + shading_at(i2 * stride + l) * b.z;
             r += fcore * max(lc, vec3<f32>(0.0));
             rad += r * light.irradiance.xyz;
         }
@@ -447,8 +477,8 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 rad += views.weights[c] * dot_terms(coeffs, light);
             }
         }
-        let lc = shading[i0 * stride + rows].xyz * b.x + shading[i1 * stride + rows].xyz * b.y
-            + shading[i2 * stride + rows].xyz * b.z;
+        let lc = shading_at(i0 * stride + rows) * b.x + shading_at(i1 * stride + rows) * b.y
+            + shading_at(i2 * stride + rows) * b.z;
         rad += fcore * max(lc, vec3<f32>(0.0));
     }
     textureStore(output, id.xy, vec4<f32>(rad, 1.0));

@@ -11,10 +11,16 @@
 #import shared/render.wgsl
 
 @group(0) @binding(0) var<storage, read> frame: Frame;
-// Per vertex, `counts.x` RGB coefficients of L_c.
-@group(0) @binding(1) var<storage, read> core_sh: array<vec4<f32>>;
-// Per vertex, a `t x t` matrix (row: local, column: object frame), t^2 floats.
-@group(0) @binding(2) var<storage, read> transfer: array<f32>;
+// Linear textures (`linear_texel`), read with texel fetches: on llvmpipe
+// a fetch whose coordinates differ between lanes is a gather, a
+// storage-buffer load a loop over the lanes (the transfer matrices' 256
+// loads a vertex were most of the environment frame's vertex pass).
+// Per vertex, `counts.x` RGB coefficients of L_c (vec4 `v * counts.x + k`).
+@group(0) @binding(1) var core_sh: texture_2d<f32>;
+// Per vertex, a `t x t` matrix (row: local, column: object frame), each row
+// in `ceil(t / 4)` texels of four columns (zero-padded): texel
+// `(v * t + i) * ceil(t / 4) + j / 4`.
+@group(0) @binding(2) var transfer: texture_2d<f32>;
 // Local mode: per light `counts.x` SH values (x lane). Environment: the
 // object-frame SH light vector, RGB per coefficient. A uniform buffer: on
 // llvmpipe a storage-buffer load is a loop over the lanes even when they all
@@ -23,7 +29,9 @@
 // compiles a variant of the shader per value of such a uniform.)
 const LIGHTING_ENTRIES: u32 = 256u;
 @group(0) @binding(3) var<uniform> lighting: array<vec4<f32>, LIGHTING_ENTRIES>;
-@group(0) @binding(4) var<storage, read_write> shading: array<vec4<f32>>;
+// The results, vec4 `v * stride + i` of a linear texture (`linear_texel`),
+// which the shading pass reads with texel fetches.
+@group(0) @binding(4) var shading: texture_storage_2d<rgba32float, write>;
 // x: transfer side t (coefficients per row).
 @group(0) @binding(5) var<storage, read> transfer_dims: vec4<u32>;
 
@@ -40,26 +48,33 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
         for (var l = 0u; l < frame.size.w; l++) {
             var acc = vec3<f32>(0.0);
             for (var k = 0u; k < nk; k++) {
-                acc += core_sh[base + k].xyz * lighting[l * nk + k].x;
+                acc += textureLoad(core_sh, linear_texel(base + k), 0).xyz * lighting[l * nk + k].x;
             }
-            shading[v * stride + l] = vec4<f32>(acc, 0.0);
+            textureStore(shading, linear_texel(v * stride + l), vec4<f32>(acc, 0.0));
         }
         return;
     }
     var core = vec3<f32>(0.0);
     for (var k = 0u; k < frame.counts.y; k++) {
-        core += core_sh[base + k].xyz * lighting[k].xyz;
+        core += textureLoad(core_sh, linear_texel(base + k), 0).xyz * lighting[k].xyz;
     }
     let t = transfer_dims.x;
     let rows = frame.counts.z;
     let cols = frame.counts.w;
-    let m = v * t * t;
+    let blocks = (t + 3u) / 4u;
     for (var i = 0u; i < rows; i++) {
         var acc = vec3<f32>(0.0);
-        for (var j = 0u; j < cols; j++) {
-            acc += transfer[m + i * t + j] * lighting[j].xyz;
+        let row = (v * t + i) * blocks;
+        for (var jb = 0u; jb < (cols + 3u) / 4u; jb++) {
+            let m = textureLoad(transfer, linear_texel(row + jb), 0);
+            // Columns from `cols` on are not used.
+            let j = 4u * jb;
+            let keep = vec4<f32>(vec4<u32>(j, j + 1u, j + 2u, j + 3u) < vec4<u32>(cols));
+            let mk = m * keep;
+            acc += mk.x * lighting[j].xyz + mk.y * lighting[j + 1u].xyz + mk.z * lighting[j + 2u].xyz
+                + mk.w * lighting[j + 3u].xyz;
         }
-        shading[v * stride + i] = vec4<f32>(acc, 0.0);
+        textureStore(shading, linear_texel(v * stride + i), vec4<f32>(acc, 0.0));
     }
-    shading[v * stride + rows] = vec4<f32>(core, 0.0);
+    textureStore(shading, linear_texel(v * stride + rows), vec4<f32>(core, 0.0));
 }

@@ -107,6 +107,19 @@ struct Covered {
     pixels: array<u32>,
 }
 
+// Width of the textures that hold a linear array (the object's vertices,
+// triangles and per-vertex shading): element i is texel (i % W, i / W). A
+// power of two, so the split is a mask and a shift. On llvmpipe a texel
+// fetch whose coordinates differ between lanes is a vectorised gather; a
+// storage-buffer load is a loop over the lanes with a bounds check each.
+const LINEAR_WIDTH: u32 = 4096u;
+
+fn linear_texel(i: u32) -> vec2<u32> {
+    return vec2<u32>(i % LINEAR_WIDTH, i / LINEAR_WIDTH);
+}
+
+// The object's vertices are texels 4 v to 4 v + 3 of a linear texture:
+// position, normal, tangent, uv (this layout).
 struct Vertex {
     position: vec4<f32>,
     normal: vec4<f32>,

@@ -4,10 +4,11 @@
 //! # Design
 //! - **Resident assets.** [`Renderer::upload_material`] puts the compressed
 //!   material's packed arrays (exactly the bytes of
-//!   [`Compressed::uploads`], so the reported ratio is what the GPU holds)
-//!   into storage buffers; [`Renderer::upload_object`] puts the mesh, the
-//!   per-vertex `L_c` coefficients and the transfer matrices into others.
-//!   Both stay until their handles drop. A frame uploads only its
+//!   [`Compressed::uploads`], padded to whole rows of a linear texture, so
+//!   the reported ratio is what the GPU holds to within one 16 KiB row)
+//!   into a texture of words; [`Renderer::upload_object`] puts the mesh,
+//!   the per-vertex `L_c` coefficients and the transfer matrices into
+//!   others. Both stay until their handles drop. A frame uploads only its
 //!   parameters (one uniform, the lights' SH values or the environment's SH
 //!   vector).
 //! - **Passes per frame.** (1) a compute pass per vertex (`vertex.wgsl`)
@@ -29,14 +30,22 @@
 //!   shading pipeline per material layout ([`GpuMaterial`] holds it): the
 //!   layout (grid, terms, formats) enters `resolve.wgsl` as override
 //!   constants, so that the decode is one case and the loops unroll.
-//! - **Why storage buffers, not textures.** Every lookup of the SRTF is an
-//!   explicit bilinear blend over the hemisphere grid's samples (the
-//!   hemisphere map is not a texture's bilinear filter), so no fetch needs
-//!   the sampler; on Mesa's software rasteriser a texture fetch costs many
-//!   times a buffer load. The shader decodes unorm8 / unorm16 / f16 / f32
-//!   codes itself and applies each map's scale and offset (a unorm array's
+//! - **Linear textures read with texel fetches, never the sampler.**
+//!   Every lookup of the SRTF is an explicit bilinear blend over the
+//!   hemisphere grid's samples (the hemisphere map is not a texture's
+//!   bilinear filter), so no fetch needs filtering, which costs many times
+//!   a load on Mesa's software rasteriser. The arrays a pixel or vertex
+//!   indexes by its own texel, triangle or vertex (the material's codes,
+//!   the vertices, triangles, `L_c` coefficients, transfer matrices and the
+//!   vertex pass's results) are linear textures ([`LINEAR_WIDTH`] texels a
+//!   row) read with `textureLoad`, which llvmpipe compiles to a gather;
+//!   from storage buffers the same loads were per-lane loops (below; the
+//!   change made environment frames about 1.8x and local ones 1.2x cheaper,
+//!   BENCHMARKS.md). The shader decodes unorm8 / unorm16 / f16 / f32 codes
+//!   itself and applies each map's scale and offset (a unorm array's
 //!   `1 / max code` folded into its scales here at upload: llvmpipe turns
-//!   `unpack4x8unorm` into divisions).
+//!   `unpack4x8unorm` into divisions). An array longer than the device's
+//!   largest texture holds is refused with a message, not truncated.
 //! - Targets (visibility, depth, output, staging) are kept per frame size
 //!   and reused; the visibility pass clears the output, so the background
 //!   costs no per-pixel store.
@@ -155,6 +164,7 @@ pub struct GpuMaterial {
     pub bytes: u64,
     weights_uniform: bool,
     _buffers: Vec<wgpu::Buffer>,
+    _codes: wgpu::Texture,
 }
 
 impl GpuMaterial {
@@ -171,15 +181,23 @@ impl GpuMaterial {
 /// An object resident on the GPU.
 #[derive(Debug)]
 pub struct GpuObject {
-    vertices: wgpu::Buffer,
-    indices: wgpu::Buffer,
+    /// The vertices (four texels each: position, normal, tangent, uv) and
+    /// the triangles (one texel each: the three vertex indices) as linear
+    /// textures ([`LINEAR_WIDTH`]), which the shading pass reads with texel
+    /// fetches.
+    vertices: wgpu::Texture,
+    triangles: wgpu::Texture,
     /// Each triangle's three corner positions in draw order, the vertex
     /// buffer of the (non-indexed) visibility and shadow draws.
     corners: wgpu::Buffer,
-    core_sh: wgpu::Buffer,
-    transfer: wgpu::Buffer,
+    /// The core radiance's SH (a vec4 per coefficient) and the transfer
+    /// matrices (rows of vec4 blocks), linear textures.
+    core_sh: wgpu::Texture,
+    transfer: wgpu::Texture,
     transfer_dims: wgpu::Buffer,
-    shading: wgpu::Buffer,
+    /// The vertex pass's per-vertex terms (`stride` texels a vertex), a
+    /// linear texture.
+    shading: wgpu::Texture,
     stride: usize,
     vertex_count: usize,
     triangle_count: usize,
@@ -451,6 +469,63 @@ const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const OUTPUT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
+/// Formats of the linear textures of an object.
+const LINEAR_VEC4: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
+const LINEAR_UVEC4: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Uint;
+const LINEAR_WORD: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
+/// Width of a linear texture (`LINEAR_WIDTH` in `shared/render.wgsl`):
+/// element i is texel (i % width, i / width).
+const LINEAR_WIDTH: usize = 4096;
+
+/// Rows of a linear texture of `n` elements on a device whose 2D textures
+/// have at most `max_side` texels a side; `Err` with the most elements such
+/// a texture holds when `n` is more.
+fn linear_rows(n: usize, max_side: usize) -> Result<usize, usize> {
+    let most = if LINEAR_WIDTH <= max_side { LINEAR_WIDTH * max_side } else { 0 };
+    if n > most {
+        return Err(most);
+    }
+    Ok(n.div_ceil(LINEAR_WIDTH).max(1))
+}
+
+/// A 2D texture holding `n` elements (texels of `format`) as a linear
+/// array (rows of [`LINEAR_WIDTH`], the last one padded with zeros), filled
+/// from `data` when given. Refused, naming `field` and `what`, when the rows
+/// would exceed the device's largest 2D texture.
+#[allow(clippy::too_many_arguments)]
+fn linear_texture(
+    ctx: &GpuContext,
+    label: &str,
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+    n: usize,
+    data: Option<&[u8]>,
+    field: &str,
+    what: &str,
+) -> Result<wgpu::Texture, RenderError> {
+    let rows = linear_rows(n, ctx.device.limits().max_texture_dimension_2d as usize).map_err(|most| {
+        invalid(field, format!("{what} need {n} texels, more than the {most} that this device's largest texture holds"))
+    })?;
+    let desc = wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d { width: LINEAR_WIDTH as u32, height: rows as u32, depth_or_array_layers: 1 },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage,
+        view_formats: &[],
+    };
+    Ok(match data {
+        Some(bytes) => {
+            let mut padded = bytes.to_vec();
+            let texel = format.block_copy_size(None).unwrap_or(16) as usize;
+            padded.resize(rows * LINEAR_WIDTH * texel, 0);
+            ctx.device.create_texture_with_data(&ctx.queue, &desc, wgpu::util::TextureDataOrder::LayerMajor, &padded)
+        }
+        None => ctx.device.create_texture(&desc),
+    })
+}
 
 impl Renderer {
     /// Compiles the shaders and builds the pipelines (bilinear lookups).
@@ -480,10 +555,19 @@ impl Renderer {
             "srtf vertex pass",
             &[
                 storage(0, S::COMPUTE, true),
-                storage(1, S::COMPUTE, true),
-                storage(2, S::COMPUTE, true),
+                texture(1, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
+                texture(2, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
                 uniform(3, S::COMPUTE),
-                storage(4, S::COMPUTE, false),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 4,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: LINEAR_VEC4,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                    },
+                    count: None,
+                },
                 storage(5, S::COMPUTE, true),
             ],
         );
@@ -491,9 +575,9 @@ impl Renderer {
             "srtf resolve",
             &[
                 storage(0, S::COMPUTE, true),
-                storage(1, S::COMPUTE, true),
-                storage(2, S::COMPUTE, true),
-                storage(3, S::COMPUTE, true),
+                texture(1, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
+                texture(2, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
+                texture(3, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
                 texture(4, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 texture(5, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
                 texture(6, wgpu::TextureSampleType::Depth, wgpu::TextureViewDimension::D2Array),
@@ -523,7 +607,7 @@ impl Renderer {
             "srtf material",
             &[
                 storage(0, S::COMPUTE, true),
-                storage(1, S::COMPUTE, true),
+                texture(1, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 uniform(2, S::COMPUTE),
                 storage(3, S::COMPUTE, true),
                 uniform(4, S::COMPUTE),
@@ -766,7 +850,20 @@ impl Renderer {
         });
         let none = wgpu::BufferUsages::empty();
 
-        let codes_buf = storage_buffer(device, "material codes", &codes, none);
+        // The codes as a linear texture of words: on llvmpipe a texel fetch
+        // whose coordinates differ between lanes is a gather, a storage-buffer
+        // load a loop over the lanes with a bounds check each.
+        let codes_tex = linear_texture(
+            ctx,
+            "material codes",
+            LINEAR_WORD,
+            wgpu::TextureUsages::TEXTURE_BINDING,
+            codes.len() / 4,
+            Some(&codes),
+            "material",
+            "the packed codes",
+        )?;
+        let codes_view = codes_tex.create_view(&Default::default());
         // The parameters in a uniform buffer of the fixed size the shader
         // declares when they fit, else in a storage buffer; the other binding
         // gets a placeholder.
@@ -816,7 +913,7 @@ impl Renderer {
         }
         let mut resources = vec![
             ubuf.as_entire_binding(),
-            codes_buf.as_entire_binding(),
+            wgpu::BindingResource::TextureView(&codes_view),
             uniform_params.as_entire_binding(),
             storage_params.as_entire_binding(),
         ];
@@ -834,14 +931,22 @@ impl Renderer {
         // is computed from the view block (`VIEW_BLOCK`). The weights in
         // uniform buffers take whole 64 KiB buffers, and their placeholder
         // counts too.
-        let codes_bytes = arrays.iter().map(|a| a.texels.len() as u64).sum::<u64>();
+        // The codes' texture counts whole rows.
+        let codes_bytes = u64::from(codes_tex.width()) * u64::from(codes_tex.height()) * 4;
         let weight_bytes: u64 = weight_bufs.iter().map(wgpu::Buffer::size).sum();
-        let weight_codes = if weight_ubos.is_some() { m.weights.texels.len() as u64 } else { 0 };
-        let bytes = codes_bytes - weight_codes + weight_bytes + params_buf.size() + placeholder.size();
-        let mut buffers = vec![codes_buf, ubuf, params_buf, placeholder];
+        let bytes = codes_bytes + weight_bytes + params_buf.size() + placeholder.size();
+        let mut buffers = vec![ubuf, params_buf, placeholder];
         buffers.extend(weight_bufs);
         let weights_uniform = weight_ubos.is_some();
-        Ok(GpuMaterial { bind_group, resolve, texels: m.texels, bytes, weights_uniform, _buffers: buffers })
+        Ok(GpuMaterial {
+            bind_group,
+            resolve,
+            texels: m.texels,
+            bytes,
+            weights_uniform,
+            _buffers: buffers,
+            _codes: codes_tex,
+        })
     }
 
     /// Uploads an object; it stays resident while the handle lives.
@@ -879,9 +984,28 @@ impl Renderer {
                 [c[0], c[1], c[2], 0.0]
             })
             .collect();
-        let none = wgpu::BufferUsages::empty();
-        let vb = storage_buffer(device, "srtf vertices", bytemuck::cast_slice(&vertices), none);
-        let ib = storage_buffer(device, "srtf indices", bytemuck::cast_slice(&indices), none);
+        use wgpu::TextureUsages as U;
+        let vb = linear_texture(
+            ctx,
+            "srtf vertices",
+            LINEAR_VEC4,
+            U::TEXTURE_BINDING,
+            nv * 4,
+            Some(bytemuck::cast_slice(&vertices)),
+            "object",
+            "the vertices",
+        )?;
+        let tris: Vec<[u32; 4]> = mesh.triangles.iter().map(|t| [t[0], t[1], t[2], 0]).collect();
+        let ib = linear_texture(
+            ctx,
+            "srtf triangles",
+            LINEAR_UVEC4,
+            U::TEXTURE_BINDING,
+            tris.len(),
+            Some(bytemuck::cast_slice(&tris)),
+            "object",
+            "the triangles",
+        )?;
         // The draws' vertex buffer: read by the fixed-function vertex fetch,
         // which on llvmpipe copies a linear stream, where a fetch through
         // `indices` from a storage buffer is two per-lane loops in the vertex
@@ -892,25 +1016,66 @@ impl Renderer {
             contents: bytemuck::cast_slice(&corner_positions),
             usage: wgpu::BufferUsages::VERTEX,
         });
-        let cb_buf = storage_buffer(device, "srtf core sh", bytemuck::cast_slice(&core), none);
-        let tr = storage_buffer(device, "srtf transfer", bytemuck::cast_slice(&o.transfer), none);
+        let cb_buf = linear_texture(
+            ctx,
+            "srtf core sh",
+            LINEAR_VEC4,
+            U::TEXTURE_BINDING,
+            core.len(),
+            Some(bytemuck::cast_slice(&core)),
+            "object",
+            "the core radiance coefficients",
+        )?;
+        // Each matrix row in blocks of four columns, zero-padded.
+        let t = tb * tb;
+        let blocks = t.div_ceil(4);
+        let mut rows = vec![[0f32; 4]; nv * t * blocks];
+        for (r, row) in o.transfer.chunks_exact(t).enumerate() {
+            for (j, &x) in row.iter().enumerate() {
+                rows[r * blocks + j / 4][j % 4] = x;
+            }
+        }
+        let tr = linear_texture(
+            ctx,
+            "srtf transfer",
+            LINEAR_VEC4,
+            U::TEXTURE_BINDING,
+            rows.len(),
+            Some(bytemuck::cast_slice(&rows)),
+            "object",
+            "the transfer matrices",
+        )?;
         let dims = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf transfer dims"),
             contents: bytemuck::bytes_of(&[(tb * tb) as u32, 0, 0, 0]),
             usage: wgpu::BufferUsages::STORAGE,
         });
         let stride = MAX_LIGHTS.max(tb * tb + 1);
-        let shading = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("srtf per-vertex shading"),
-            size: (nv.max(1) * stride * 16) as u64,
-            usage: wgpu::BufferUsages::STORAGE,
-            mapped_at_creation: false,
-        });
+        let shading = linear_texture(
+            ctx,
+            "srtf per-vertex shading",
+            LINEAR_VEC4,
+            U::STORAGE_BINDING | U::TEXTURE_BINDING,
+            nv * stride,
+            None,
+            "object",
+            "the per-vertex shading terms",
+        )?;
         let (centre, radius) = super::bounds(mesh);
-        let bytes = [vb.size(), ib.size(), corners.size(), cb_buf.size(), tr.size(), shading.size()].iter().sum();
+        let texture_bytes = |t: &wgpu::Texture| u64::from(t.width()) * u64::from(t.height()) * 16;
+        let bytes = [
+            texture_bytes(&vb),
+            texture_bytes(&ib),
+            corners.size(),
+            texture_bytes(&cb_buf),
+            texture_bytes(&tr),
+            texture_bytes(&shading),
+        ]
+        .iter()
+        .sum();
         Ok(GpuObject {
             vertices: vb,
-            indices: ib,
+            triangles: ib,
             corners,
             core_sh: cb_buf,
             transfer: tr,
@@ -1164,15 +1329,18 @@ impl Renderer {
 
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("srtf frame") });
         // (1) per-vertex terms.
+        let shading_view = object.shading.create_view(&Default::default());
+        let core_view = object.core_sh.create_view(&Default::default());
+        let transfer_view = object.transfer.create_view(&Default::default());
         let vertex_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("srtf vertex pass"),
             layout: &self.vertex_layout,
             entries: &entries(&[
                 frame_buf.as_entire_binding(),
-                object.core_sh.as_entire_binding(),
-                object.transfer.as_entire_binding(),
+                wgpu::BindingResource::TextureView(&core_view),
+                wgpu::BindingResource::TextureView(&transfer_view),
                 lighting_buf.as_entire_binding(),
-                object.shading.as_entire_binding(),
+                wgpu::BindingResource::TextureView(&shading_view),
                 object.transfer_dims.as_entire_binding(),
             ]),
         });
@@ -1306,6 +1474,8 @@ impl Renderer {
         // (5) shading, one invocation per covered pixel.
         if !skip.resolve {
             let bary_view = targets.bary.create_view(&Default::default());
+            let vertices_view = object.vertices.create_view(&Default::default());
+            let triangles_view = object.triangles.create_view(&Default::default());
             let shadow_view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2Array),
                 ..Default::default()
@@ -1315,9 +1485,9 @@ impl Renderer {
                 layout: &self.resolve_layout,
                 entries: &entries(&[
                     frame_buf.as_entire_binding(),
-                    object.vertices.as_entire_binding(),
-                    object.indices.as_entire_binding(),
-                    object.shading.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&vertices_view),
+                    wgpu::BindingResource::TextureView(&triangles_view),
+                    wgpu::BindingResource::TextureView(&shading_view),
                     wgpu::BindingResource::TextureView(&tri_view),
                     wgpu::BindingResource::TextureView(&bary_view),
                     wgpu::BindingResource::TextureView(&shadow_view),
@@ -1384,5 +1554,23 @@ impl Renderer {
                 readback_ms: (done - rendered).as_secs_f64() * 1e3,
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_textures_take_whole_rows_and_refuse_what_does_not_fit() {
+        // One row for nothing (a binding may not be empty) and for a full row.
+        assert_eq!(linear_rows(0, 16384), Ok(1));
+        assert_eq!(linear_rows(LINEAR_WIDTH, 16384), Ok(1));
+        assert_eq!(linear_rows(LINEAR_WIDTH + 1, 16384), Ok(2));
+        // The largest texture holds exactly `LINEAR_WIDTH x side` elements.
+        assert_eq!(linear_rows(LINEAR_WIDTH * 8192, 8192), Ok(8192));
+        assert_eq!(linear_rows(LINEAR_WIDTH * 8192 + 1, 8192), Err(LINEAR_WIDTH * 8192));
+        // A device whose textures are narrower than a row holds nothing.
+        assert_eq!(linear_rows(1, LINEAR_WIDTH - 1), Err(0));
     }
 }
