@@ -279,3 +279,34 @@ fn frame_512_timings() {
         .collect();
     println!("job round trip: {:.1} us (median of 50)", median(trips).as_secs_f64() * 1e6);
 }
+
+/// An adapter that cannot run the renderer is refused with a message that
+/// says what it lacks and what to install, not a panic: OpenGL (Mesa's EGL
+/// on these machines, which is what `Gpu` falls back to without a Vulkan
+/// driver) cannot render to the visibility pass's `Rg32Float` target.
+#[test]
+fn an_adapter_that_cannot_run_the_renderer_is_refused_with_a_message() {
+    let backends = wgpu::Backends::GL;
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends,
+        ..wgpu::InstanceDescriptor::new_without_display_handle_from_env()
+    });
+    let Some(adapter) = pollster::block_on(instance.enumerate_adapters(backends)).into_iter().next() else {
+        assert_ne!(
+            std::env::var("CI").as_deref(),
+            Ok("true"),
+            "no OpenGL adapter under CI=true (Mesa's EGL, libegl-mesa0, provides one)"
+        );
+        eprintln!("NOT RUN: an_adapter_that_cannot_run_the_renderer_is_refused_with_a_message: no OpenGL adapter");
+        return;
+    };
+    let (device, _queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default())).unwrap();
+    let err = match srtf::render::gpu::Renderer::new(&device) {
+        Ok(_) => panic!("{:?} built the renderer: pick an adapter that cannot", adapter.get_info()),
+        Err(e) => e,
+    };
+    let message = err.to_string();
+    assert!(matches!(err, srtf::render::RenderError::Unsupported(_)), "{err:?}");
+    assert!(message.contains("Rg32Float"), "names what failed: {message}");
+    assert!(message.contains("mesa-vulkan-drivers"), "says what to install: {message}");
+}

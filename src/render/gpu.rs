@@ -477,6 +477,19 @@ const LINEAR_WORD: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 /// element i is texel (i % width, i / width).
 const LINEAR_WIDTH: usize = 4096;
 
+/// What a validation error of the renderer's pipelines tells the user.
+fn unsupported(e: &wgpu::Error) -> RenderError {
+    let what = match e {
+        wgpu::Error::Validation { description, .. } => description.clone(),
+        other => other.to_string(),
+    };
+    let what = what.split_whitespace().collect::<Vec<_>>().join(" ");
+    RenderError::Unsupported(format!(
+        "this GPU adapter cannot run the renderer ({what}); it needs Vulkan, Metal or DX12 \
+         (Mesa's software Vulkan driver, Debian's mesa-vulkan-drivers, serves where there is no GPU)"
+    ))
+}
+
 /// Rows of a linear texture of `n` elements on a device whose 2D textures
 /// have at most `max_side` texels a side; `Err` with the most elements such
 /// a texture holds when `n` is more.
@@ -533,8 +546,20 @@ impl Renderer {
         Renderer::with_interpolation(device, Interpolation::default())
     }
 
-    /// [`Renderer::new`] with the given lookup variant.
+    /// [`Renderer::new`] with the given lookup variant. An adapter that
+    /// cannot build the pipelines (e.g. an OpenGL one, which cannot render
+    /// to the visibility pass's float targets) is an
+    /// [`RenderError::Unsupported`] naming what failed, not a panic.
     pub fn with_interpolation(device: &wgpu::Device, interpolation: Interpolation) -> Result<Renderer, RenderError> {
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let built = Renderer::build(device, interpolation);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(unsupported(&e));
+        }
+        built
+    }
+
+    fn build(device: &wgpu::Device, interpolation: Interpolation) -> Result<Renderer, RenderError> {
         use wgpu::ShaderStages as S;
         let layout = |label: &str, e: &[wgpu::BindGroupLayoutEntry]| {
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: e })
@@ -735,11 +760,16 @@ impl Renderer {
 
     /// The shading pipeline for materials of `layout` (built on first use;
     /// a compile on llvmpipe takes about a second).
-    fn resolve_pipeline(&self, device: &wgpu::Device, layout: MaterialLayout) -> wgpu::ComputePipeline {
+    fn resolve_pipeline(
+        &self,
+        device: &wgpu::Device,
+        layout: MaterialLayout,
+    ) -> Result<wgpu::ComputePipeline, RenderError> {
         let mut cache = self.resolve_pipelines.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, p)) = cache.iter().find(|(l, _)| *l == layout) {
-            return p.clone();
+            return Ok(p.clone());
         }
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
         let mut constants: Vec<(&str, f64)> =
             vec![("VIEW_TAPS", taps(self.interpolation.views)), ("LIGHT_TAPS", taps(self.interpolation.lights))];
@@ -752,8 +782,11 @@ impl Renderer {
             compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() },
             cache: None,
         });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(unsupported(&e));
+        }
         cache.push((layout, pipeline.clone()));
-        pipeline
+        Ok(pipeline)
     }
 
     /// Uploads a compressed material; it stays resident while the handle lives.
@@ -842,7 +875,7 @@ impl Renderer {
             u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
             u32::from(weight_ubos.is_some()),
         ];
-        let resolve = self.resolve_pipeline(device, layout);
+        let resolve = self.resolve_pipeline(device, layout)?;
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf material"),
             contents: bytemuck::bytes_of(&uniform),

@@ -57,6 +57,9 @@ pub enum RenderError {
     /// The GPU failed.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
+    /// The adapter cannot build the renderer's pipelines.
+    #[error("{0}")]
+    Unsupported(String),
     /// A shader failed to compose.
     #[error(transparent)]
     Shader(#[from] crate::gpu::shaders::ShaderError),
