@@ -477,6 +477,26 @@ const LINEAR_WORD: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 /// element i is texel (i % width, i / width).
 const LINEAR_WIDTH: usize = 4096;
 
+/// A single-level, single-sample 2D texture of `width x height`.
+fn texture_2d<'a>(
+    label: &'a str,
+    width: u32,
+    height: u32,
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+) -> wgpu::TextureDescriptor<'a> {
+    wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage,
+        view_formats: &[],
+    }
+}
+
 /// What a validation error of the renderer's pipelines tells the user.
 fn unsupported(e: &wgpu::Error) -> RenderError {
     let what = match e {
@@ -519,16 +539,7 @@ fn linear_texture(
     let rows = linear_rows(n, ctx.device.limits().max_texture_dimension_2d as usize).map_err(|most| {
         invalid(field, format!("{what} need {n} texels, more than the {most} that this device's largest texture holds"))
     })?;
-    let desc = wgpu::TextureDescriptor {
-        label: Some(label),
-        size: wgpu::Extent3d { width: LINEAR_WIDTH as u32, height: rows as u32, depth_or_array_layers: 1 },
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format,
-        usage,
-        view_formats: &[],
-    };
+    let desc = texture_2d(label, LINEAR_WIDTH as u32, rows as u32, format, usage);
     Ok(match data {
         Some(bytes) => {
             let mut padded = bytes.to_vec();
@@ -1137,18 +1148,7 @@ impl Renderer {
         if guard.as_ref().is_some_and(|t| t.width == width && t.height == height) {
             return Ok(guard);
         }
-        let tex = |label: &str, format, usage| {
-            device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size: wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage,
-                view_formats: &[],
-            })
-        };
+        let tex = |label: &str, format, usage| device.create_texture(&texture_2d(label, width, height, format, usage));
         use wgpu::TextureUsages as U;
         let triangle =
             tex("srtf visibility triangle", VIS_TRIANGLE, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING | U::COPY_SRC);
