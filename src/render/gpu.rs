@@ -206,7 +206,7 @@ pub struct GpuObject {
     centre: DVec3,
     radius: f64,
     /// Bytes uploaded (mesh, corner positions, coefficients, matrices, the
-    /// per-vertex shading buffer).
+    /// per-vertex shading terms; linear textures count whole rows).
     pub bytes: u64,
     /// Unique among the objects of a process (the shadow maps' cache key).
     id: u64,
