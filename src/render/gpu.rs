@@ -497,6 +497,17 @@ fn texture_2d<'a>(
     }
 }
 
+/// Bytes of one texel of `format` (the linear textures' formats are all
+/// uncompressed colour formats).
+fn texel_bytes(format: wgpu::TextureFormat) -> u64 {
+    u64::from(format.block_copy_size(None).unwrap_or(16))
+}
+
+/// Bytes a single-level 2D texture holds, padding included.
+fn texture_bytes(t: &wgpu::Texture) -> u64 {
+    u64::from(t.width()) * u64::from(t.height()) * texel_bytes(t.format())
+}
+
 /// What a validation error of the renderer's pipelines tells the user.
 fn unsupported(e: &wgpu::Error) -> RenderError {
     let what = match e {
@@ -505,8 +516,9 @@ fn unsupported(e: &wgpu::Error) -> RenderError {
     };
     let what = what.split_whitespace().collect::<Vec<_>>().join(" ");
     RenderError::Unsupported(format!(
-        "this GPU adapter cannot run the renderer ({what}); it needs Vulkan, Metal or DX12 \
-         (Mesa's software Vulkan driver, Debian's mesa-vulkan-drivers, serves where there is no GPU)"
+        "the renderer's GPU pipelines failed validation on this adapter ({what}); the renderer is built for \
+         Vulkan, Metal or DX12 adapters (Mesa's software Vulkan driver, Debian's mesa-vulkan-drivers, serves \
+         where there is no GPU)"
     ))
 }
 
@@ -543,8 +555,7 @@ fn linear_texture(
     Ok(match data {
         Some(bytes) => {
             let mut padded = bytes.to_vec();
-            let texel = format.block_copy_size(None).unwrap_or(16) as usize;
-            padded.resize(rows * LINEAR_WIDTH * texel, 0);
+            padded.resize(rows * LINEAR_WIDTH * texel_bytes(format) as usize, 0);
             ctx.device.create_texture_with_data(&ctx.queue, &desc, wgpu::util::TextureDataOrder::LayerMajor, &padded)
         }
         None => ctx.device.create_texture(&desc),
@@ -976,7 +987,7 @@ impl Renderer {
         // uniform buffers take whole 64 KiB buffers, and their placeholder
         // counts too.
         // The codes' texture counts whole rows.
-        let codes_bytes = u64::from(codes_tex.width()) * u64::from(codes_tex.height()) * 4;
+        let codes_bytes = texture_bytes(&codes_tex);
         let weight_bytes: u64 = weight_bufs.iter().map(wgpu::Buffer::size).sum();
         let bytes = codes_bytes + weight_bytes + params_buf.size() + placeholder.size();
         let mut buffers = vec![ubuf, params_buf, placeholder];
@@ -1106,7 +1117,6 @@ impl Renderer {
             "the per-vertex shading terms",
         )?;
         let (centre, radius) = super::bounds(mesh);
-        let texture_bytes = |t: &wgpu::Texture| u64::from(t.width()) * u64::from(t.height()) * 16;
         let bytes = [
             texture_bytes(&vb),
             texture_bytes(&ib),

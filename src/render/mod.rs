@@ -57,7 +57,9 @@ pub enum RenderError {
     /// The GPU failed.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
-    /// The adapter cannot build the renderer's pipelines.
+    /// The renderer's pipelines failed validation on the adapter (an
+    /// OpenGL one cannot render to its float targets); the message names
+    /// the cause.
     #[error("{0}")]
     Unsupported(String),
     /// A shader failed to compose.
