@@ -154,6 +154,24 @@ fn local_mode_matches_the_cpu_in_every_format() {
     }
 }
 
+/// The shell SH in every format, at 3 bands: 27 scalars, so a texel's
+/// record of codes is 7 words in unorm8 and 14 in the 16-bit formats, and
+/// it starts anywhere within a texel of the codes texture (the shader picks
+/// its words per pixel); 28 in f32, whole texels.
+#[test]
+fn environment_mode_matches_the_cpu_in_every_format() {
+    let Some(gpu) = gpu() else { return };
+    for format in Format::ALL {
+        let opts = Options { bands: 3, quant: Quant::Fixed(format), ..Options::default() };
+        let mut params = FrameParams::local(camera(), 160, 120, sun());
+        params.mode = Mode::Environment;
+        params.lights.clear();
+        params.environment = Some(environment());
+        let c = compare(&gpu, compress(tables(), None, &opts).unwrap(), params);
+        check(&format!("environment {format:?}, 3 bands"), &c);
+    }
+}
+
 /// The shading pipeline is specialised per material layout (its loops
 /// unroll over the layout's counts, four terms at a time): every colour
 /// layout, a term count that is not a multiple of four, shared view blocks

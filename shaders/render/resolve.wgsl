@@ -8,7 +8,7 @@
 //   environment: sum_i c_i(t, w_v) (M_T L)_i + f_core(t, w_v) max(0, sum_k c_k L_k)
 // It runs over the covered pixels only, as `compact.wgsl` lists them.
 // Compressed arrays are the packed codes (`srtf::compress::quant`), fetched
-// as words and decoded here: an unfiltered fetch of a word, not a filtered
+// as texels of four words and decoded here: an unfiltered fetch, not a filtered
 // sample of a texture format (on llvmpipe a filtered f16 sample cost about
 // 30 ms a frame).
 #import shared/render.wgsl
@@ -34,14 +34,11 @@
 
 @group(1) @binding(0) var<storage, read> material: Material;
 // The packed codes of the four arrays (maps, weights, shell SH, core), one
-// after the other from the words `material.code_base`: a linear texture of
-// words (`linear_texel`), read with texel fetches (gathers on llvmpipe,
-// where storage-buffer loads were per-lane loops).
+// after the other from the words `material.code_base` (each a multiple of
+// four): a linear texture of four words a texel (`linear_texel`), read
+// with texel fetches (gathers on llvmpipe, where storage-buffer loads were
+// per-lane loops).
 @group(1) @binding(1) var codes: texture_2d<u32>;
-
-fn code(i: u32) -> u32 {
-    return textureLoad(codes, linear_texel(i), 0).x;
-}
 // Per RGBA layer of each array, its four maps' scales then their offsets:
 // in a uniform buffer when they fit (`PARAMS_UNIFORM`; on llvmpipe a
 // uniform load is a plain gather, a storage-buffer load a per-lane loop
@@ -134,36 +131,80 @@ fn nearest(l: Lookup) -> Lookup {
 // Up to 32 terms x 3 channels.
 const MAX_SCALARS: u32 = 96u;
 
-// The RGBA texel `t` (codes, before scale and offset) of array `a` (0 maps,
-// 1 weights, 2 shell SH, 3 core). A unorm code comes as its integer: its
-// 1 / (2^bits - 1) is folded into the array's scales at upload, since
-// llvmpipe turns `unpack4x8unorm` into a division per value (`vdivps`
-// was 8 % of the shading pass's samples under perf); f16 and f32 decode
-// as the hardware would.
-fn fetch(a: u32, t: u32) -> vec4<f32> {
+// Layer `q` (an RGBA texel of codes, before scale and offset) of record
+// (`unit`, `i`) of array `a` (0 maps, 1 weights, 2 shell SH, 3 core; `i`
+// the texel, or the light sample of the weights). A record holds the
+// unit's layers at one domain index, one after the other
+// (`src/render/gpu.rs`, `records`), `words(f)` words each, so the layers a
+// pixel reads together share texels of the codes texture: the fetches of
+// one texel for several layers are the same expression, which the
+// compiler merges (in unorm8, four layers a fetch). A unorm code comes as
+// its integer: its 1 / (2^bits - 1) is folded into the array's scales at
+// upload, since llvmpipe turns `unpack4x8unorm` into a division per value
+// (`vdivps` was 8 % of the shading pass's samples under perf); f16 and f32
+// decode as the hardware would.
+fn fetch(a: u32, unit: u32, i: u32, q: u32) -> vec4<f32> {
+    let nt = TEXELS_X * TEXELS_Y;
     var f = FMT_MAPS;
     var base = CODE_BASE_MAPS;
+    var layers = (MAP_SCALARS + 3u) / 4u;
+    var domain = nt;
     if a == 1u {
         f = FMT_WEIGHTS;
         base = CODE_BASE_WEIGHTS;
+        layers = (WEIGHT_SCALARS + 3u) / 4u;
+        domain = LIGHT_N * LIGHT_N;
     } else if a == 2u {
         f = FMT_SH;
         base = CODE_BASE_SH;
+        layers = (SH_SCALARS + 3u) / 4u;
     } else if a == 3u {
         f = FMT_CORE;
         base = CODE_BASE_CORE;
+        layers = 1u;
     }
     let n = words(f);
-    let b = base + n * t;
-    var w = vec4<u32>(code(b), 0u, 0u, 0u);
+    let size = layers * n;
+    // The record's first word is word `s` of texel `t0`.
+    let o = base + (unit * domain + i) * size;
+    let t0 = o / 4u;
+    let s = o % 4u;
+    // `base` is a multiple of four, so `s` is a multiple of the largest
+    // power of two (up to 4) dividing `size`: at most `s_max` (0 for a
+    // record of whole texels).
+    var s_max = 3u;
+    if size % 4u == 0u {
+        s_max = 0u;
+    } else if size % 2u == 0u {
+        s_max = 2u;
+    }
+    var w = vec4<u32>(record_word(t0, s, q * n, s_max), 0u, 0u, 0u);
     if n > 1u {
-        w.y = code(b + 1u);
+        w.y = record_word(t0, s, q * n + 1u, s_max);
     }
     if n > 2u {
-        w.z = code(b + 2u);
-        w.w = code(b + 3u);
+        w.z = record_word(t0, s, q * n + 2u, s_max);
+        w.w = record_word(t0, s, q * n + 3u, s_max);
     }
     return decode(f, w);
+}
+
+// Word `k` of the record whose first word is word `s <= s_max` of texel
+// `t0` (`k` and `s_max` constants where the loops unroll: the candidate
+// texels are the same fetches for every word of the record, and a texel
+// no lane can need is not fetched; `s` is per lane, so the choice is a
+// select, not a branch).
+fn record_word(t0: u32, s: u32, k: u32, s_max: u32) -> u32 {
+    let lo = textureLoad(codes, linear_texel(t0 + k / 4u), 0);
+    if s_max == 0u {
+        return lo[k % 4u];
+    }
+    let c = s + k % 4u;
+    if k % 4u + s_max < 4u {
+        return lo[min(c, 3u)];
+    }
+    let hi = textureLoad(codes, linear_texel(t0 + k / 4u + 1u), 0);
+    return select(lo[min(c, 3u)], hi[c & 3u], c >= 4u);
 }
 
 // Words per RGBA texel of format `f`.
@@ -215,8 +256,7 @@ fn weight_word(b: u32, e: u32, c: u32) -> u32 {
 // sample l (codes).
 fn fetch_weight(v: u32, p: u32, slot: u32, l: u32) -> vec4<f32> {
     if !WEIGHTS_UNIFORM {
-        let wl = (WEIGHT_SCALARS + 3u) / 4u;
-        return fetch(1u, (v * wl + p * WEIGHT_CHANNELS + slot) * LIGHT_N * LIGHT_N + l);
+        return fetch(1u, v, l, p * WEIGHT_CHANNELS + slot);
     }
     let n = words(FMT_WEIGHTS);
     let e = v * LIGHT_N * LIGHT_N + l;
@@ -251,8 +291,7 @@ fn offsets(base: u32, layer: u32) -> vec4<f32> {
 
 // f_core(t, view sample v), RGB (one layer per view).
 fn core_at(texel: u32, v: u32) -> vec3<f32> {
-    let nt = TEXELS_X * TEXELS_Y;
-    let code = fetch(3u, v * nt + texel);
+    let code = fetch(3u, v, texel, 0u);
     return (offsets(PARAMS_CORE, v) + scales(PARAMS_CORE, v) * code).xyz;
 }
 
@@ -298,7 +337,7 @@ fn map_layer(g: u32, q: u32, texel: u32) -> vec4<f32> {
     if q >= ml {
         return vec4<f32>(0.0);
     }
-    let code = fetch(0u, (g * ml + q) * TEXELS_X * TEXELS_Y + texel);
+    let code = fetch(0u, g, texel, q);
     return offsets(PARAMS_MAPS, g * ml + q) + scales(PARAMS_MAPS, g * ml + q) * code;
 }
 
@@ -339,7 +378,7 @@ fn sh_layer(v: u32, q: u32, texel: u32) -> vec4<f32> {
     if q >= sl {
         return vec4<f32>(0.0);
     }
-    let code = fetch(2u, (v * sl + q) * TEXELS_X * TEXELS_Y + texel);
+    let code = fetch(2u, v, texel, q);
     return offsets(PARAMS_SH, v * sl + q) + scales(PARAMS_SH, v * sl + q) * code;
 }
 

@@ -157,6 +157,10 @@ pub fn run(a: Args) -> Result<()> {
         a.size,
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );
+    println!(
+        "auto compression: k {}, {} bands; formats: maps {:?}, weights {:?}, shell SH {:?}, core {:?}",
+        auto.k, auto.bands, auto.maps.format, auto.weights.format, auto.sh.format, auto.core.format
+    );
     println!();
     if a.profile {
         println!("| variant | mode | pass | CPU ms / frame | frame with the passes above left out |");

@@ -4,9 +4,10 @@
 //! # Design
 //! - **Resident assets.** [`Renderer::upload_material`] puts the compressed
 //!   material's packed arrays (exactly the bytes of
-//!   [`Compressed::uploads`], padded to whole rows of a linear texture, so
-//!   the reported ratio is what the GPU holds to within one 16 KiB row)
-//!   into a texture of words; [`Renderer::upload_object`] puts the mesh,
+//!   [`Compressed::uploads`], each array padded to a whole texel of four
+//!   words and the whole to whole rows of a linear texture, so the reported
+//!   ratio is what the GPU holds to within one 64 KiB row) into a texture
+//!   of four words a texel; [`Renderer::upload_object`] puts the mesh,
 //!   the per-vertex `L_c` coefficients and the transfer matrices into
 //!   others. Both stay until their handles drop. A frame uploads only its
 //!   parameters (one uniform, the lights' SH values or the environment's SH
@@ -472,7 +473,9 @@ const OUTPUT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Formats of the linear textures of an object.
 const LINEAR_VEC4: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 const LINEAR_UVEC4: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Uint;
-const LINEAR_WORD: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
+/// The material's codes: four words a texel (`resolve.wgsl`'s `fetch`
+/// takes a 16-bit or f32 array's RGBA texel in one fetch, not one per word).
+const LINEAR_CODES: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Uint;
 /// Width of a linear texture (`LINEAR_WIDTH` in `shared/render.wgsl`):
 /// element i is texel (i % width, i / width).
 const LINEAR_WIDTH: usize = 4096;
@@ -520,6 +523,29 @@ fn unsupported(e: &wgpu::Error) -> RenderError {
          Vulkan, Metal or DX12 adapters (Mesa's software Vulkan driver, Debian's mesa-vulkan-drivers, serves \
          where there is no GPU)"
     ))
+}
+
+/// A packed array's texels as the shader reads them: record by record,
+/// record `unit * len + i` holding the unit's RGBA layers at domain index
+/// `i` one after the other (the asset's layout is layer-major, `((unit * L
+/// + q) * len + i)`; [`crate::compress::quant`]). So the layers a pixel
+/// reads together are adjacent: in unorm8, four layers are one texel of
+/// the codes texture, one fetch where the layer-major layout needed four.
+/// The same bytes, reordered.
+fn records(a: &crate::compress::quant::Packed) -> Vec<u8> {
+    let shape = &a.shape;
+    let (layers, len) = (shape.layers_per_unit(), shape.len());
+    let tb = 4 * a.format.bytes();
+    let mut out = Vec::with_capacity(a.texels.len());
+    for unit in 0..shape.units {
+        for i in 0..len {
+            for q in 0..layers {
+                let at = ((unit * layers + q) * len + i) * tb;
+                out.extend_from_slice(&a.texels[at..at + tb]);
+            }
+        }
+    }
+    out
 }
 
 /// Rows of a linear texture of `n` elements on a device whose 2D textures
@@ -846,8 +872,10 @@ impl Renderer {
                 }
             }
         }
-        // The four arrays' codes in one buffer (each a whole number of
-        // words), but for the weights where they fit uniform buffers.
+        // The four arrays' codes in one buffer, each starting on a whole
+        // texel of four words (so that an RGBA texel of a 16-bit or f32
+        // array never straddles two), but for the weights where they fit
+        // uniform buffers.
         let weight_ubos = weight_uniforms(&m.weights, wc);
         let mut codes: Vec<u8> = Vec::new();
         let mut code_base = [0u32; 4];
@@ -856,8 +884,8 @@ impl Renderer {
             if i == 1 && weight_ubos.is_some() {
                 continue;
             }
-            codes.extend_from_slice(&a.texels);
-            codes.resize(codes.len().next_multiple_of(4), 0);
+            codes.extend_from_slice(&records(a));
+            codes.resize(codes.len().next_multiple_of(16), 0);
         }
         let uniform = MaterialU {
             grid: [m.texels[0] as u32, m.texels[1] as u32, m.view_n as u32, m.light_n as u32],
@@ -905,15 +933,16 @@ impl Renderer {
         });
         let none = wgpu::BufferUsages::empty();
 
-        // The codes as a linear texture of words: on llvmpipe a texel fetch
-        // whose coordinates differ between lanes is a gather, a storage-buffer
-        // load a loop over the lanes with a bounds check each.
+        // The codes as a linear texture of four words a texel: on llvmpipe
+        // a texel fetch whose coordinates differ between lanes is a gather,
+        // a storage-buffer load a loop over the lanes with a bounds check
+        // each.
         let codes_tex = linear_texture(
             ctx,
             "material codes",
-            LINEAR_WORD,
+            LINEAR_CODES,
             wgpu::TextureUsages::TEXTURE_BINDING,
-            codes.len() / 4,
+            codes.len() / 16,
             Some(&codes),
             "material",
             "the packed codes",
@@ -1603,6 +1632,33 @@ impl Renderer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn records_hold_each_domain_index_s_layers_together() {
+        use crate::compress::quant::{Packed, Shape};
+        // Two units of 6 maps (two layers each) over 3 values, in unorm8;
+        // each byte holds its own index in the asset's layout.
+        let shape = Shape { units: 2, scalars: 6, width: 3, height: 1 };
+        let a = Packed {
+            format: Format::Unorm8,
+            shape,
+            scale: vec![1.0; 12],
+            offset: vec![0.0; 12],
+            values: vec![0.0; 36],
+            texels: (0..shape.lanes()).map(|l| l as u8).collect(),
+        };
+        let r = records(&a);
+        assert_eq!(r.len(), a.texels.len());
+        for unit in 0..2 {
+            for i in 0..3 {
+                for s in 0..6 {
+                    // Record (unit, i), layer s / 4, lane s % 4.
+                    let at = ((unit * 3 + i) * 2 + s / 4) * 4 + s % 4;
+                    assert_eq!(r[at] as usize, shape.lane(unit * 6 + s, i), "unit {unit} i {i} map {s}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn linear_textures_take_whole_rows_and_refuse_what_does_not_fit() {
