@@ -14,9 +14,10 @@
 #import shared/render.wgsl
 
 @group(0) @binding(0) var<storage, read> frame: Frame;
-// The object's vertices (four texels each, `Vertex`), its triangles (the
-// three vertex indices of triangle t in texel t) and the vertex pass's
-// per-vertex terms (vec4 `v * stride + i`), as linear textures
+// The object's vertices (three texels each: position and u, normal and v,
+// tangent), its triangles (the three vertex indices of triangle t in
+// texel t) and the vertex pass's per-vertex terms (texels `v * stride` on;
+// see `vertex.wgsl`), as linear textures
 // (`linear_texel`): on llvmpipe these texel fetches are gathers, where the
 // same loads from storage buffers were per-lane loops, about 50 words a
 // pixel.
@@ -382,28 +383,28 @@ fn sh_layer(v: u32, q: u32, texel: u32) -> vec4<f32> {
     return offsets(PARAMS_SH, v * sl + q) + scales(PARAMS_SH, v * sl + q) * code;
 }
 
-// Coefficient i of the local light vector M_T L at the pixel (the three
-// vertices' values blended barycentrically); zero from `n` on.
-fn light_coeff(i: u32, n: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: u32) -> vec3<f32> {
-    if i >= n {
-        return vec3<f32>(0.0);
-    }
-    return shading_at(i0 * stride + i) * b.x + shading_at(i1 * stride + i) * b.y + shading_at(i2 * stride + i) * b.z;
+// Texel `k` of the vertex pass's terms at the pixel (the three vertices'
+// texels `v * stride + k` blended barycentrically).
+fn shading_blend(k: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: u32) -> vec4<f32> {
+    return shading_texel(i0 * stride + k) * b.x + shading_texel(i1 * stride + k) * b.y
+        + shading_texel(i2 * stride + k) * b.z;
 }
 
-// Per-vertex term `i` (vec4 `v * stride + k`) of the vertex pass, RGB.
+fn shading_texel(i: u32) -> vec4<f32> {
+    return textureLoad(shading_tex, linear_texel(i), 0);
+}
+
+// Per-vertex term `i` (texel `v * stride + k`) of the vertex pass, RGB.
 fn shading_at(i: u32) -> vec3<f32> {
-    return textureLoad(shading_tex, linear_texel(i), 0).xyz;
+    return shading_texel(i).xyz;
 }
 
 // Vertex v of the object.
 fn vertex(v: u32) -> Vertex {
-    return Vertex(
-        textureLoad(vertex_tex, linear_texel(4u * v), 0),
-        textureLoad(vertex_tex, linear_texel(4u * v + 1u), 0),
-        textureLoad(vertex_tex, linear_texel(4u * v + 2u), 0),
-        textureLoad(vertex_tex, linear_texel(4u * v + 3u), 0),
-    );
+    let a = textureLoad(vertex_tex, linear_texel(3u * v), 0);
+    let b = textureLoad(vertex_tex, linear_texel(3u * v + 1u), 0);
+    let t = textureLoad(vertex_tex, linear_texel(3u * v + 2u), 0);
+    return Vertex(vec4<f32>(a.xyz, 1.0), vec4<f32>(b.xyz, 0.0), t, vec4<f32>(a.w, b.w, 0.0, 0.0));
 }
 
 // Whether light `l` reaches the world point `p` (normal offset along the
@@ -498,17 +499,22 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     } else {
         // Four SH coefficients at a time: their local light vectors (M_T L,
-        // interpolated; zero beyond the coefficients both sides have), then
-        // each view tap's shell coefficients.
+        // interpolated: three texels of the vertex pass's terms a block;
+        // zero beyond the coefficients both sides have: the vertex pass
+        // wrote zeros from `rows` on, the material's lanes from
+        // `SH_COEFFS` on are zero), then each view tap's shell coefficients.
         let rows = frame.counts.z;
-        let nb = min(SH_COEFFS, rows);
+        let row_blocks = (rows + 3u) / 4u;
         for (var blk = 0u; blk < (SH_COEFFS + 3u) / 4u; blk++) {
-            let light = mat4x3<f32>(
-                light_coeff(4u * blk, nb, i0, i1, i2, b, stride),
-                light_coeff(4u * blk + 1u, nb, i0, i1, i2, b, stride),
-                light_coeff(4u * blk + 2u, nb, i0, i1, i2, b, stride),
-                light_coeff(4u * blk + 3u, nb, i0, i1, i2, b, stride),
-            );
+            var light = mat4x3<f32>();
+            if blk < row_blocks {
+                light = terms4(
+                    shading_blend(3u * blk, i0, i1, i2, b, stride),
+                    shading_blend(3u * blk + 1u, i0, i1, i2, b, stride),
+                    shading_blend(3u * blk + 2u, i0, i1, i2, b, stride),
+                    3u,
+                );
+            }
             for (var c = 0u; c < VIEW_TAPS; c++) {
                 let v = views.samples[c];
                 let q = 3u * blk;
@@ -516,8 +522,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 rad += views.weights[c] * dot_terms(coeffs, light);
             }
         }
-        let lc = shading_at(i0 * stride + rows) * b.x + shading_at(i1 * stride + rows) * b.y
-            + shading_at(i2 * stride + rows) * b.z;
+        let lc = shading_blend(3u * row_blocks, i0, i1, i2, b, stride).xyz;
         rad += fcore * max(lc, vec3<f32>(0.0));
     }
     textureStore(output, id.xy, vec4<f32>(rad, 1.0));

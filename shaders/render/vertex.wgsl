@@ -6,8 +6,9 @@
 // Local mode: for each light, the core radiance's SH dotted with the light
 // direction's SH values, `sum_k c_k Y_k(w_l)` (not yet clamped: the clamp at
 // zero comes after interpolation, as in the CPU renderers).
-// Environment mode: the core term `sum_k c_k L_k` (RGB), and the local-frame
-// light vector `M_T L` (one RGB per local coefficient).
+// Environment mode: the local-frame light vector `M_T L` (one RGB per local
+// coefficient, four coefficients in three texels), then the core term
+// `sum_k c_k L_k` (RGB).
 #import shared/render.wgsl
 
 @group(0) @binding(0) var<storage, read> frame: Frame;
@@ -60,21 +61,42 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     let t = transfer_dims.x;
     let rows = frame.counts.z;
+    // Four rows at a time, their RGB values in three texels (rows from
+    // `rows` on are zero), then the core term.
+    let row_blocks = (rows + 3u) / 4u;
+    for (var ib = 0u; ib < row_blocks; ib++) {
+        let r = mat4x3<f32>(
+            light_row(v, 4u * ib, rows, t),
+            light_row(v, 4u * ib + 1u, rows, t),
+            light_row(v, 4u * ib + 2u, rows, t),
+            light_row(v, 4u * ib + 3u, rows, t),
+        );
+        let at = v * stride + 3u * ib;
+        textureStore(shading, linear_texel(at), vec4<f32>(r[0], r[1].x));
+        textureStore(shading, linear_texel(at + 1u), vec4<f32>(r[1].yz, r[2].xy));
+        textureStore(shading, linear_texel(at + 2u), vec4<f32>(r[2].z, r[3]));
+    }
+    textureStore(shading, linear_texel(v * stride + 3u * row_blocks), vec4<f32>(core, 0.0));
+}
+
+// Row `i` of vertex v's transfer matrix times the lighting (RGB); zero from
+// `rows` on.
+fn light_row(v: u32, i: u32, rows: u32, t: u32) -> vec3<f32> {
+    if i >= rows {
+        return vec3<f32>(0.0);
+    }
     let cols = frame.counts.w;
     let blocks = (t + 3u) / 4u;
-    for (var i = 0u; i < rows; i++) {
-        var acc = vec3<f32>(0.0);
-        let row = (v * t + i) * blocks;
-        for (var jb = 0u; jb < (cols + 3u) / 4u; jb++) {
-            let m = textureLoad(transfer, linear_texel(row + jb), 0);
-            // Columns from `cols` on are not used.
-            let j = 4u * jb;
-            let keep = vec4<f32>(vec4<u32>(j, j + 1u, j + 2u, j + 3u) < vec4<u32>(cols));
-            let mk = m * keep;
-            acc += mk.x * lighting[j].xyz + mk.y * lighting[j + 1u].xyz + mk.z * lighting[j + 2u].xyz
-                + mk.w * lighting[j + 3u].xyz;
-        }
-        textureStore(shading, linear_texel(v * stride + i), vec4<f32>(acc, 0.0));
+    var acc = vec3<f32>(0.0);
+    let row = (v * t + i) * blocks;
+    for (var jb = 0u; jb < (cols + 3u) / 4u; jb++) {
+        let m = textureLoad(transfer, linear_texel(row + jb), 0);
+        // Columns from `cols` on are not used.
+        let j = 4u * jb;
+        let keep = vec4<f32>(vec4<u32>(j, j + 1u, j + 2u, j + 3u) < vec4<u32>(cols));
+        let mk = m * keep;
+        acc += mk.x * lighting[j].xyz + mk.y * lighting[j + 1u].xyz + mk.z * lighting[j + 2u].xyz
+            + mk.w * lighting[j + 3u].xyz;
     }
-    textureStore(shading, linear_texel(v * stride + rows), vec4<f32>(core, 0.0));
+    return acc;
 }

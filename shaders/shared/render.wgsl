@@ -118,8 +118,8 @@ fn linear_texel(i: u32) -> vec2<u32> {
     return vec2<u32>(i % LINEAR_WIDTH, i / LINEAR_WIDTH);
 }
 
-// The object's vertices are texels 4 v to 4 v + 3 of a linear texture:
-// position, normal, tangent, uv (this layout).
+// A vertex of the object, as the shading pass assembles it from its three
+// texels (`resolve.wgsl`, `vertex`).
 struct Vertex {
     position: vec4<f32>,
     normal: vec4<f32>,

@@ -139,10 +139,11 @@ struct MaterialU {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 struct VertexU {
-    position: [f32; 4],
-    normal: [f32; 4],
+    /// xyz: position; w: the surface coordinate u, mm.
+    position_u: [f32; 4],
+    /// xyz: normal; w: the surface coordinate v, mm.
+    normal_v: [f32; 4],
     tangent: [f32; 4],
-    uv: [f32; 4],
 }
 
 fn format_code(f: Format) -> u32 {
@@ -182,7 +183,8 @@ impl GpuMaterial {
 /// An object resident on the GPU.
 #[derive(Debug)]
 pub struct GpuObject {
-    /// The vertices (four texels each: position, normal, tangent, uv) and
+    /// The vertices (three texels each: position and u, normal and v,
+    /// tangent; [`VertexU`]) and
     /// the triangles (one texel each: the three vertex indices) as linear
     /// textures ([`LINEAR_WIDTH`]), which the shading pass reads with texel
     /// fetches.
@@ -1051,12 +1053,7 @@ impl Renderer {
         let vertices: Vec<VertexU> = (0..nv)
             .map(|i| {
                 let (p, n, t, uv) = (mesh.positions[i], mesh.normals[i], mesh.tangents[i], mesh.uv_mm[i]);
-                VertexU {
-                    position: [p.x, p.y, p.z, 1.0],
-                    normal: [n.x, n.y, n.z, 0.0],
-                    tangent: t.to_array(),
-                    uv: [uv.x, uv.y, 0.0, 0.0],
-                }
+                VertexU { position_u: [p.x, p.y, p.z, uv.x], normal_v: [n.x, n.y, n.z, uv.y], tangent: t.to_array() }
             })
             .collect();
         // Non-indexed draws read the corners through this list.
@@ -1074,7 +1071,7 @@ impl Renderer {
             "srtf vertices",
             LINEAR_VEC4,
             U::TEXTURE_BINDING,
-            nv * 4,
+            nv * 3,
             Some(bytemuck::cast_slice(&vertices)),
             "object",
             "the vertices",
@@ -1094,7 +1091,13 @@ impl Renderer {
         // which on llvmpipe copies a linear stream, where a fetch through
         // `indices` from a storage buffer is two per-lane loops in the vertex
         // stage, which runs on one thread.
-        let corner_positions: Vec<[f32; 4]> = indices.iter().map(|&i| vertices[i as usize].position).collect();
+        let corner_positions: Vec<[f32; 4]> = indices
+            .iter()
+            .map(|&i| {
+                let p = mesh.positions[i as usize];
+                [p.x, p.y, p.z, 1.0]
+            })
+            .collect();
         let corners = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf corners"),
             contents: bytemuck::cast_slice(&corner_positions),
@@ -1134,7 +1137,10 @@ impl Renderer {
             contents: bytemuck::bytes_of(&[(tb * tb) as u32, 0, 0, 0]),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let stride = MAX_LIGHTS.max(tb * tb + 1);
+        // Local mode: one texel per light. Environment: the local light
+        // vector's coefficients four at a time in three texels (12 floats,
+        // packed as `resolve.wgsl`'s `terms4` reads them), then the core term.
+        let stride = MAX_LIGHTS.max(3 * (tb * tb).div_ceil(4) + 1);
         let shading = linear_texture(
             ctx,
             "srtf per-vertex shading",
