@@ -826,16 +826,24 @@ fn frame_cost_of_compression() {
     params.shadows = true;
     println!("k, quantisation: total ratio, local-mode ratio, frame rel RMS R/G/B, mean ratio");
     let n_l = t.settings.light_n * t.settings.light_n;
-    for (k, quant) in [
-        (n_l, Quant::Fixed(Format::F32)),
-        (4, Options::default().quant),
-        (8, Options::default().quant),
-        (12, Options::default().quant),
-        (16, Options::default().quant),
-        (24, Options::default().quant),
-        (8, Quant::Fixed(Format::F32)),
+    let auto = Options::default().quant;
+    let stacked = Options::default().channels;
+    for (k, quant, channels) in [
+        (n_l, Quant::Fixed(Format::F32), stacked),
+        (4, auto, stacked),
+        (8, auto, stacked),
+        (12, auto, stacked),
+        (16, auto, stacked),
+        (24, auto, stacked),
+        (8, Quant::Fixed(Format::F32), stacked),
+        // The other channel layouts at the default k (their weights or
+        // maps carry one channel where the default's carry three).
+        (8, auto, Channels::Joint),
+        (8, auto, Channels::PerChannel),
+        (4, auto, Channels::PerChannel),
     ] {
-        let c = compress(&t, Some(&id), &Options { rank: Rank::Fixed(k), quant, ..Options::default() }).unwrap();
+        let opts = Options { rank: Rank::Fixed(k), quant, channels, ..Options::default() };
+        let c = compress(&t, Some(&id), &opts).unwrap();
         let f = cpu::render(&object, &c, &params).unwrap();
         let (mut num, mut den, mut sa, mut sb) = ([0.0f64; 3], [0.0f64; 3], [0.0f64; 3], [0.0f64; 3]);
         let mut n = 0;
@@ -855,7 +863,7 @@ fn frame_cost_of_compression() {
         let rel: Vec<String> = (0..3).map(|ch| format!("{:.4}", (num[ch] / den[ch]).sqrt())).collect();
         let ratio: Vec<String> = (0..3).map(|ch| format!("{:.4}", sa[ch] / sb[ch])).collect();
         println!(
-            "k {k:2} {quant:?}: {:.2}:1, local {:.2}:1, frame {} (mean ratio {}), {n} pixels",
+            "k {k:2} {quant:?} {channels:?}: {:.2}:1, local {:.2}:1, frame {} (mean ratio {}), {n} pixels",
             c.report.total.ratio,
             c.report.local_mode.ratio,
             rel.join("/"),

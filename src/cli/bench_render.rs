@@ -9,7 +9,7 @@
 
 use anyhow::{Context, Result, anyhow};
 use glam::DVec3;
-use srtf::compress::{Compressed, Format, Options, Quant, compress};
+use srtf::compress::{Channels, Compressed, Format, Options, Quant, compress};
 use srtf::envmap::{EnvSettings, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::{Image, encode_exr, encode_png};
@@ -50,7 +50,8 @@ pub struct Args {
     #[arg(long, default_value_t = 0.0)]
     pub orbit_deg: f64,
     /// Variants to run (comma-separated): auto, nearest-views,
-    /// nearest-views-lights, f32.
+    /// nearest-views-lights, f32, joint (the default compression with
+    /// `Channels::Joint`).
     #[arg(long, value_delimiter = ',', default_value = "auto,nearest-views,nearest-views-lights,f32")]
     pub variants: Vec<String>,
     /// Modes to run (comma-separated): shadows, local, environment.
@@ -123,6 +124,12 @@ pub fn run(a: Args) -> Result<()> {
             "auto" => ("auto", auto.clone()),
             "nearest-views" => ("auto, nearest views", auto.clone()),
             "nearest-views-lights" => ("auto, nearest views and lights", auto.clone()),
+            // One weight per term shared by the channels, RGB maps (a third
+            // of the default's weight loads a pixel).
+            "joint" => (
+                "auto, joint channels",
+                compress(&tables, Some(&material_id), &Options { channels: Channels::Joint, ..Options::default() })?,
+            ),
             "f32" => (
                 "f32",
                 compress(
