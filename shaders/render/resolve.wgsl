@@ -390,11 +390,13 @@ fn shading_blend(k: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: u32) -
         + shading_texel(i2 * stride + k) * b.z;
 }
 
+// Texel `i` (`v * stride + k`: vertex v's texel k) of the vertex pass's
+// terms.
 fn shading_texel(i: u32) -> vec4<f32> {
     return textureLoad(shading_tex, linear_texel(i), 0);
 }
 
-// Per-vertex term `i` (texel `v * stride + k`) of the vertex pass, RGB.
+// The same texel's RGB: a local-mode term (one texel per light).
 fn shading_at(i: u32) -> vec3<f32> {
     return shading_texel(i).xyz;
 }
