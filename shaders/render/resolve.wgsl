@@ -16,8 +16,8 @@
 @group(0) @binding(0) var<storage, read> frame: Frame;
 // The object's vertices (three texels each: position and u, normal and v,
 // tangent), its triangles (the three vertex indices of triangle t in
-// texel t) and the vertex pass's per-vertex terms (texels `v * stride` on;
-// see `vertex.wgsl`), as linear textures
+// texel t) and the vertex pass's per-vertex terms (see `vertex.wgsl`), as
+// linear textures
 // (`linear_texel`): on llvmpipe these texel fetches are gathers, where the
 // same loads from storage buffers were per-lane loops, about 50 words a
 // pixel.
@@ -34,11 +34,12 @@
 @group(0) @binding(9) var<uniform> frame_u: Frame;
 
 @group(1) @binding(0) var<storage, read> material: Material;
-// The packed codes of the four arrays (maps, weights, shell SH, core), one
-// after the other from the words `material.code_base` (each a multiple of
-// four): a linear texture of four words a texel (`linear_texel`), read
-// with texel fetches (gathers on llvmpipe, where storage-buffer loads were
-// per-lane loops).
+// The packed codes, one array after the other (each from a multiple of
+// four words): the view taps' records (maps and core, `CODE_BASE_TAPS`),
+// the weights where they are not in uniforms (`CODE_BASE_WEIGHTS`) and the
+// shell SH (`CODE_BASE_SH`): a linear texture of four words a texel
+// (`linear_texel`), read with texel fetches (gathers on llvmpipe, where
+// storage-buffer loads were per-lane loops).
 @group(1) @binding(1) var codes: texture_2d<u32>;
 // Per RGBA layer of each array, its four maps' scales then their offsets:
 // in a uniform buffer when they fit (`PARAMS_UNIFORM`; on llvmpipe a
@@ -73,6 +74,15 @@ const WEIGHT_UNIFORM_ENTRIES: u32 = 4096u;
 override VIEW_TAPS: u32 = 4u;
 override LIGHT_TAPS: u32 = 4u;
 
+// The shading variant, fixed per pipeline like the layout below: the
+// environment mode, else the local mode with or without shadow maps.
+// llvmpipe runs both sides of a branch on a value read from a buffer (the
+// lanes' masks decide what is kept), so with the mode a frame value the
+// local frames paid for the environment's 24 fetches a pixel as well (local
+// frames 23 % cheaper without), and the shadow test ran with shadows off.
+override ENVIRONMENT: bool = false;
+override SHADOWS: bool = false;
+
 // The material's layout (`Material`'s grid, terms, formats and scalars),
 // fixed per pipeline: `src/render/gpu.rs` builds one per layout. llvmpipe
 // runs every case of a switch and every side of a branch that steers on a
@@ -98,14 +108,14 @@ override FMT_CORE: u32 = 0u;
 override MAP_SCALARS: u32 = 1u;
 override WEIGHT_SCALARS: u32 = 1u;
 override SH_SCALARS: u32 = 1u;
-// Word offsets of the four arrays' codes in `codes` (`Material::code_base`),
-// and the first entries of their scales and offsets in `layer_params`
-// (`Material::params`): constants too, since every storage-buffer load,
-// even of one value for all lanes, is a per-lane loop on llvmpipe.
-override CODE_BASE_MAPS: u32 = 0u;
+// Word offsets of the arrays' codes in `codes` (the view taps' records,
+// the weights, the shell SH), and the first entries of the four arrays'
+// scales and offsets in `layer_params` (`Material::params`): constants
+// too, since every storage-buffer load, even of one value for all lanes, is
+// a per-lane loop on llvmpipe.
+override CODE_BASE_TAPS: u32 = 0u;
 override CODE_BASE_WEIGHTS: u32 = 0u;
 override CODE_BASE_SH: u32 = 0u;
-override CODE_BASE_CORE: u32 = 0u;
 override PARAMS_MAPS: u32 = 0u;
 override PARAMS_WEIGHTS: u32 = 0u;
 override PARAMS_SH: u32 = 0u;
@@ -119,22 +129,75 @@ override PARAMS_UNIFORM: bool = false;
 override WEIGHTS_UNIFORM: bool = false;
 
 fn nearest(l: Lookup) -> Lookup {
+    let best = best_corner(l.weights);
+    let total = l.weights.x + l.weights.y + l.weights.z + l.weights.w;
+    return Lookup(vec4<u32>(l.samples[best], 0u, 0u, 0u), vec4<f32>(total, 0.0, 0.0, 0.0));
+}
+
+// The corner of largest weight.
+fn best_corner(w: vec4<f32>) -> u32 {
     var best = 0u;
     for (var c = 1u; c < 4u; c++) {
-        if l.weights[c] > l.weights[best] {
+        if w[c] > w[best] {
             best = c;
         }
     }
-    let total = l.weights.x + l.weights.y + l.weights.z + l.weights.w;
-    return Lookup(vec4<u32>(l.samples[best], 0u, 0u, 0u), vec4<f32>(total, 0.0, 0.0, 0.0));
+    return best;
+}
+
+// The view lookup as a block of the view grid: the four samples are the
+// corners of the 2 x 2 block whose first sample is view (bi, ai) (`base`,
+// its index among the `max(n - 1, 1)^2` blocks), in the order of a
+// `Lookup` (corner `c` is view (bi + c / 2, ai + c % 2), clamped to the
+// grid), which is how the view taps' records are laid out
+// (`src/render/gpu.rs`, `tap_records`): one record holds the core and the
+// maps of the four views of a block at a texel, so that a pixel's view taps
+// read a few adjacent texels instead of one texel per tap and array, each in
+// a different view's region of the codes. Tap `c` reads corner `corners[c]`
+// with weight `weights[c]`: the bilinear lookup's four (corner c, weight
+// c), or the nearest variant's one (the corner of largest weight, carrying
+// the lookup's total weight).
+struct Taps {
+    base: u32,
+    samples: vec4<u32>,
+    corners: vec4<u32>,
+    weights: vec4<f32>,
+}
+
+fn view_taps(d: vec3<f32>) -> Taps {
+    let n = VIEW_N;
+    let g = hemisphere_grid(d);
+    let a = ordered(grid_axis(g.x, n, false));
+    let b = ordered(grid_axis(g.y, n, false));
+    let l = Lookup(
+        vec4<u32>(b.i0 * n + a.i0, b.i0 * n + a.i1, b.i1 * n + a.i0, b.i1 * n + a.i1),
+        vec4<f32>(a.w0 * b.w0, a.w1 * b.w0, a.w0 * b.w1, a.w1 * b.w1),
+    );
+    let base = b.i0 * max(n - 1u, 1u) + a.i0;
+    if VIEW_TAPS == 1u {
+        let total = l.weights.x + l.weights.y + l.weights.z + l.weights.w;
+        return Taps(base, l.samples, vec4<u32>(best_corner(l.weights), 0u, 0u, 0u), vec4<f32>(total, 0.0, 0.0, 0.0));
+    }
+    return Taps(base, l.samples, vec4<u32>(0u, 1u, 2u, 3u), l.weights);
+}
+
+// An axis of a lookup with its two samples in increasing order (the
+// extrapolating edge case names the last sample first); the bilinear sum
+// does not depend on the order.
+fn ordered(a: Axis) -> Axis {
+    if a.i0 > a.i1 {
+        return Axis(a.i1, a.w1, a.i0, a.w0);
+    }
+    return a;
 }
 
 // Up to 32 terms x 3 channels.
 const MAX_SCALARS: u32 = 96u;
 
 // Layer `q` (an RGBA texel of codes, before scale and offset) of record
-// (`unit`, `i`) of array `a` (0 maps, 1 weights, 2 shell SH, 3 core; `i`
-// the texel, or the light sample of the weights). A record holds the
+// (`unit`, `i`) of array `a` (1 weights, 2 shell SH; `i` the texel, or
+// the light sample of the weights; the maps and the core are in the view
+// taps' records, `tap_layer`). A record holds the
 // unit's layers at one domain index, one after the other
 // (`src/render/gpu.rs`, `records`), `words(f)` words each, so the layers a
 // pixel reads together share texels of the codes texture: the fetches of
@@ -145,24 +208,15 @@ const MAX_SCALARS: u32 = 96u;
 // (`vdivps` was 8 % of the shading pass's samples under perf); f16 and f32
 // decode as the hardware would.
 fn fetch(a: u32, unit: u32, i: u32, q: u32) -> vec4<f32> {
-    let nt = TEXELS_X * TEXELS_Y;
-    var f = FMT_MAPS;
-    var base = CODE_BASE_MAPS;
-    var layers = (MAP_SCALARS + 3u) / 4u;
-    var domain = nt;
+    var f = FMT_SH;
+    var base = CODE_BASE_SH;
+    var layers = (SH_SCALARS + 3u) / 4u;
+    var domain = TEXELS_X * TEXELS_Y;
     if a == 1u {
         f = FMT_WEIGHTS;
         base = CODE_BASE_WEIGHTS;
         layers = (WEIGHT_SCALARS + 3u) / 4u;
         domain = LIGHT_N * LIGHT_N;
-    } else if a == 2u {
-        f = FMT_SH;
-        base = CODE_BASE_SH;
-        layers = (SH_SCALARS + 3u) / 4u;
-    } else if a == 3u {
-        f = FMT_CORE;
-        base = CODE_BASE_CORE;
-        layers = 1u;
     }
     let n = words(f);
     let size = layers * n;
@@ -188,6 +242,42 @@ fn fetch(a: u32, unit: u32, i: u32, q: u32) -> vec4<f32> {
         w.w = record_word(t0, s, q * n + 3u, s_max);
     }
     return decode(f, w);
+}
+
+// Words of a view taps' record (`tap_records` in `src/render/gpu.rs`): the
+// four corners' core layers (`words(FMT_CORE)` words each), then the four
+// corners' map layers (`(MAP_SCALARS + 3) / 4` layers of
+// `words(FMT_MAPS)` words each), padded to whole texels.
+fn tap_words() -> u32 {
+    let ml = (MAP_SCALARS + 3u) / 4u;
+    return (4u * words(FMT_CORE) + 4u * ml * words(FMT_MAPS) + 3u) / 4u * 4u;
+}
+
+// The first texel of block `base`'s record at `texel`.
+fn tap_record(base: u32, texel: u32) -> u32 {
+    return CODE_BASE_TAPS / 4u + (base * TEXELS_X * TEXELS_Y + texel) * (tap_words() / 4u);
+}
+
+// The RGBA layer of format `f` whose first word is word `k` of the record
+// from texel `t0`. With `k` a constant (the bilinear taps, once the loops
+// unroll) the fetches of one texel for several layers and corners are the
+// same expression, which the compiler merges: in unorm8 at k = 8 the core
+// and the maps of the four view taps are three fetches.
+fn tap_layer(f: u32, t0: u32, k: u32) -> vec4<f32> {
+    let n = words(f);
+    var w = vec4<u32>(tap_word(t0, k), 0u, 0u, 0u);
+    if n > 1u {
+        w.y = tap_word(t0, k + 1u);
+    }
+    if n > 2u {
+        w.z = tap_word(t0, k + 2u);
+        w.w = tap_word(t0, k + 3u);
+    }
+    return decode(f, w);
+}
+
+fn tap_word(t0: u32, k: u32) -> u32 {
+    return textureLoad(codes, linear_texel(t0 + k / 4u), 0)[k % 4u];
 }
 
 // Word `k` of the record whose first word is word `s <= s_max` of texel
@@ -290,9 +380,10 @@ fn offsets(base: u32, layer: u32) -> vec4<f32> {
     return layer_param(base + 2u * layer + 1u);
 }
 
-// f_core(t, view sample v), RGB (one layer per view).
-fn core_at(texel: u32, v: u32) -> vec3<f32> {
-    let code = fetch(3u, v, texel, 0u);
+// f_core at view sample v, corner `corner` of the view taps' record from
+// texel `t0`, RGB (one layer per view).
+fn core_at(t0: u32, corner: u32, v: u32) -> vec3<f32> {
+    let code = tap_layer(FMT_CORE, t0, corner * words(FMT_CORE));
     return (offsets(PARAMS_CORE, v) + scales(PARAMS_CORE, v) * code).xyz;
 }
 
@@ -332,21 +423,24 @@ fn weight_layer(v: u32, p: u32, slot: u32, ls: Lookup, wsum: f32) -> vec4<f32> {
     return offsets(PARAMS_WEIGHTS, v * wl + q) * wsum + scales(PARAMS_WEIGHTS, v * wl + q) * acc;
 }
 
-// RGBA layer q of group g's maps at `texel`; zero beyond the unit's layers.
-fn map_layer(g: u32, q: u32, texel: u32) -> vec4<f32> {
+// RGBA layer q of group g's maps, those of corner `corner` of the view
+// taps' record from texel `t0`; zero beyond the unit's layers.
+fn map_layer(g: u32, q: u32, t0: u32, corner: u32) -> vec4<f32> {
     let ml = (MAP_SCALARS + 3u) / 4u;
     if q >= ml {
         return vec4<f32>(0.0);
     }
-    let code = fetch(0u, g, texel, q);
+    let wm = words(FMT_MAPS);
+    let code = tap_layer(FMT_MAPS, t0, 4u * words(FMT_CORE) + (corner * ml + q) * wm);
     return offsets(PARAMS_MAPS, g * ml + q) + scales(PARAMS_MAPS, g * ml + q) * code;
 }
 
-// The local shell term at view sample v for the light lookup `ls`:
+// The local shell term at view sample v (corner `corner` of the view taps'
+// record from texel `t0`) for the light lookup `ls`:
 // sum_l a_l sum_j W[v][j][l] E[g(v)][j][t], RGB, four terms at a time
 // (no per-pixel arrays: llvmpipe keeps those in memory and indexes them
 // lane by lane).
-fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
+fn shell_local_at(t0: u32, corner: u32, v: u32, ls: Lookup) -> vec3<f32> {
     let wsum = ls.weights.x + ls.weights.y + ls.weights.z + ls.weights.w;
     let per_side = (VIEW_N + VIEW_BLOCK - 1u) / VIEW_BLOCK;
     let g = (v / VIEW_N / VIEW_BLOCK) * per_side + (v % VIEW_N) / VIEW_BLOCK;
@@ -360,12 +454,12 @@ fn shell_local_at(texel: u32, v: u32, ls: Lookup) -> vec3<f32> {
             w2 = weight_layer(v, p, 2u, ls, wsum);
         }
         let mq = p * MAP_CHANNELS;
-        let e0 = map_layer(g, mq, texel);
+        let e0 = map_layer(g, mq, t0, corner);
         var e1 = vec4<f32>(0.0);
         var e2 = vec4<f32>(0.0);
         if MAP_CHANNELS == 3u {
-            e1 = map_layer(g, mq + 1u, texel);
-            e2 = map_layer(g, mq + 2u, texel);
+            e1 = map_layer(g, mq + 1u, t0, corner);
+            e2 = map_layer(g, mq + 2u, t0, corner);
         }
         out += dot_terms(terms4(w0, w1, w2, WEIGHT_CHANNELS), terms4(e0, e1, e2, MAP_CHANNELS));
     }
@@ -396,7 +490,8 @@ fn shading_texel(i: u32) -> vec4<f32> {
     return textureLoad(shading_tex, linear_texel(i), 0);
 }
 
-// The same texel's RGB: a local-mode term (one texel per light).
+// The same texel's RGB: a local-mode term (texel `l * vertices + v`: light
+// l of vertex v).
 fn shading_at(i: u32) -> vec3<f32> {
     return shading_texel(i).xyz;
 }
@@ -466,36 +561,36 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     to_eye = select(to_eye, cam.shade_view.xyz, cam.shade_view.w > 0.5);
     var wv = to_local(frame_l, to_eye);
     wv.z = max(wv.z, 1e-3);
-    var views = hemisphere_lookup(normalize(wv), VIEW_N, false);
-    if VIEW_TAPS == 1u {
-        views = nearest(views);
-    }
+    let views = view_taps(normalize(wv));
+    let t0 = tap_record(views.base, texel);
     let stride = frame.flags.z;
     // Every tap is evaluated, zero weights too (their terms are exactly
     // zero): llvmpipe would run a per-lane branch's body anyway. The nearest
     // variants' single tap is the first.
     var fcore = vec3<f32>(0.0);
     for (var c = 0u; c < VIEW_TAPS; c++) {
-        fcore += views.weights[c] * core_at(texel, views.samples[c]);
+        let corner = views.corners[c];
+        fcore += views.weights[c] * core_at(t0, corner, views.samples[corner]);
     }
 
     var rad = vec3<f32>(0.0);
-    if frame.size.z == 0u {
+    if !ENVIRONMENT {
         for (var l = 0u; l < frame.size.w; l++) {
             let light = frame_u.lights[l];
             var r = vec3<f32>(0.0);
             let local = to_local(frame_l, light.direction.xyz);
-            if local.z > 0.0 && (frame.flags.x == 0u || lit(l, p, n_geom)) {
+            if local.z > 0.0 && (!SHADOWS || lit(l, p, n_geom)) {
                 var ls = hemisphere_lookup(local, LIGHT_N, true);
                 if LIGHT_TAPS == 1u {
                     ls = nearest(ls);
                 }
                 for (var c = 0u; c < VIEW_TAPS; c++) {
-                    r += views.weights[c] * shell_local_at(texel, views.samples[c], ls);
+                    let corner = views.corners[c];
+                    r += views.weights[c] * shell_local_at(t0, corner, views.samples[corner], ls);
                 }
             }
-            let lc = shading_at(i0 * stride + l) * b.x + shading_at(i1 * stride + l) * b.y
-                + shading_at(i2 * stride + l) * b.z;
+            let at = l * frame_u.flags.w;
+            let lc = shading_at(at + i0) * b.x + shading_at(at + i1) * b.y + shading_at(at + i2) * b.z;
             r += fcore * max(lc, vec3<f32>(0.0));
             rad += r * light.irradiance.xyz;
         }
@@ -518,7 +613,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 );
             }
             for (var c = 0u; c < VIEW_TAPS; c++) {
-                let v = views.samples[c];
+                let v = views.samples[views.corners[c]];
                 let q = 3u * blk;
                 let coeffs = terms4(sh_layer(v, q, texel), sh_layer(v, q + 1u, texel), sh_layer(v, q + 2u, texel), 3u);
                 rad += views.weights[c] * dot_terms(coeffs, light);

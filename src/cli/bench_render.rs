@@ -174,9 +174,9 @@ pub fn run(a: Args) -> Result<()> {
         println!("|---|---|---|---|---|");
     } else {
         println!(
-            "| variant | mode | bytes uploaded | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin |"
+            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     }
     for (name, material) in variants {
         let material = Arc::new(material);
@@ -187,6 +187,7 @@ pub fn run(a: Args) -> Result<()> {
             _ => Interpolation::default(),
         };
         let cache = a.lighting_cache == "on";
+        let upload = Instant::now();
         let resident = gpu
             .run(move |ctx| -> Result<_, srtf::render::RenderError> {
                 let r = Renderer::with_interpolation(&ctx.device, interp)?;
@@ -196,6 +197,8 @@ pub fn run(a: Args) -> Result<()> {
                 Ok(Arc::new((r, m, o)))
             })?
             .map_err(|e| anyhow!("{e}"))?;
+        // The material's upload compiles its shading pipelines.
+        let upload_ms = upload.elapsed().as_secs_f64() * 1e3;
         for (key, mode_name, mode, shadows) in [
             ("shadows", "local, shadows", Mode::Local, true),
             ("local", "local, no shadows", Mode::Local, false),
@@ -282,8 +285,9 @@ pub fn run(a: Args) -> Result<()> {
             encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
             let fps = a.frames as f64 / t.elapsed().as_secs_f64();
             println!(
-                "| {name} | {mode_name} | {} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} |",
-                material.report.total.bytes + resident.2.bytes,
+                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} |",
+                resident.1.bytes,
+                resident.2.bytes,
                 percentile(&mut render, 0.5),
                 percentile(&mut render, 0.9),
                 percentile(&mut readback, 0.5),

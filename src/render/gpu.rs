@@ -155,12 +155,36 @@ fn format_code(f: Format) -> u32 {
     }
 }
 
+/// The shading pass's variants, one pipeline each (`resolve.wgsl`'s
+/// `ENVIRONMENT` and `SHADOWS` override constants): llvmpipe runs both
+/// sides of a branch on a frame value, so the mode and the shadow test are
+/// fixed per pipeline rather than read from the frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Shading {
+    Local,
+    LocalShadows,
+    Environment,
+}
+
+impl Shading {
+    const ALL: [Shading; 3] = [Shading::Local, Shading::LocalShadows, Shading::Environment];
+
+    fn of(local: bool, shadows: bool) -> Shading {
+        match (local, shadows) {
+            (false, _) => Shading::Environment,
+            (true, false) => Shading::Local,
+            (true, true) => Shading::LocalShadows,
+        }
+    }
+}
+
 /// A compressed material resident on the GPU.
 #[derive(Debug)]
 pub struct GpuMaterial {
     bind_group: wgpu::BindGroup,
-    /// The shading pipeline specialised for this material's layout.
-    resolve: wgpu::ComputePipeline,
+    /// The shading pipelines specialised for this material's layout, one per
+    /// [`Shading`] variant (in the order of [`Shading::ALL`]).
+    resolve: [wgpu::ComputePipeline; 3],
     texels: [usize; 2],
     /// Bytes uploaded: packed arrays, per-layer scales and offsets.
     pub bytes: u64,
@@ -321,10 +345,10 @@ pub struct Skip {
 
 /// What a shading pipeline is specialised for: `resolve.wgsl`'s override
 /// constants, in the order of [`LAYOUT_CONSTANTS`].
-type MaterialLayout = [u32; 26];
+type MaterialLayout = [u32; 25];
 
 /// The names of `resolve.wgsl`'s material-layout override constants.
-const LAYOUT_CONSTANTS: [&str; 26] = [
+const LAYOUT_CONSTANTS: [&str; 25] = [
     "TEXELS_X",
     "TEXELS_Y",
     "VIEW_N",
@@ -340,10 +364,9 @@ const LAYOUT_CONSTANTS: [&str; 26] = [
     "MAP_SCALARS",
     "WEIGHT_SCALARS",
     "SH_SCALARS",
-    "CODE_BASE_MAPS",
+    "CODE_BASE_TAPS",
     "CODE_BASE_WEIGHTS",
     "CODE_BASE_SH",
-    "CODE_BASE_CORE",
     "PARAMS_MAPS",
     "PARAMS_WEIGHTS",
     "PARAMS_SH",
@@ -402,9 +425,10 @@ pub struct Renderer {
     resolve_module: wgpu::ShaderModule,
     resolve_pipeline_layout: wgpu::PipelineLayout,
     interpolation: Interpolation,
-    /// Shading pipelines by material layout (the override constants of
-    /// `resolve.wgsl`), built when a material of a new layout is uploaded.
-    resolve_pipelines: Mutex<Vec<(MaterialLayout, wgpu::ComputePipeline)>>,
+    /// Shading pipelines by material layout and variant (the override
+    /// constants of `resolve.wgsl`), built when a material of a new layout
+    /// is uploaded.
+    resolve_pipelines: Mutex<Vec<((MaterialLayout, Shading), wgpu::ComputePipeline)>>,
     raster_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     vertex_layout: wgpu::BindGroupLayout,
@@ -548,6 +572,60 @@ fn records(a: &crate::compress::quant::Packed) -> Vec<u8> {
         }
     }
     out
+}
+
+/// The view taps' records of a material's maps and core, as `resolve.wgsl`
+/// reads them (`view_taps`, `tap_record`, `tap_words`): one record per
+/// (block of the view grid, texel), blocks major, texels minor. Block
+/// `(bi, ai)` of the `max(n - 1, 1)^2` has corners `c = 0..4`, the views
+/// `(min(bi + c / 2, n - 1), min(ai + c % 2, n - 1))` in the order of a
+/// bilinear lookup's samples; the record holds the four corners' core
+/// layers, then the four corners' map layers (each view's group's), then
+/// zeros to a whole texel. So a pixel's four view taps read their core and
+/// maps from one record, a few adjacent texels (three in unorm8 at k = 8,
+/// against eight fetches in as many places of the per-view layout), and
+/// neighbouring pixels, which share a block and have adjacent texels, read
+/// adjacent records. The price is memory: every view's core and maps are in
+/// up to four records, which [`GpuMaterial::bytes`] counts.
+fn tap_records(
+    maps: &crate::compress::quant::Packed,
+    core: &crate::compress::quant::Packed,
+    n: usize,
+    view_block: usize,
+) -> Result<Vec<u8>, RenderError> {
+    let nt = core.shape.len();
+    if core.shape.units != n * n || core.shape.layers_per_unit() != 1 {
+        return Err(invalid("material", "the core's shape does not match the material's grid"));
+    }
+    let groups = crate::compress::local::view_groups(n, view_block).0;
+    if maps.shape.units != groups.iter().max().map_or(0, |g| g + 1) || maps.shape.len() != nt {
+        return Err(invalid("material", "the maps' shape does not match the material's grid and view block"));
+    }
+    let (cb, mb) = (4 * core.format.bytes(), 4 * maps.format.bytes());
+    let ml = maps.shape.layers_per_unit();
+    let record = (4 * cb + 4 * ml * mb).next_multiple_of(16);
+    let nb = n.saturating_sub(1).max(1);
+    let mut out = Vec::with_capacity(nb * nb * nt * record);
+    for bi in 0..nb {
+        for ai in 0..nb {
+            let views: [usize; 4] = std::array::from_fn(|c| (bi + c / 2).min(n - 1) * n + (ai + c % 2).min(n - 1));
+            for t in 0..nt {
+                let start = out.len();
+                for &v in &views {
+                    let at = (v * nt + t) * cb;
+                    out.extend_from_slice(&core.texels[at..at + cb]);
+                }
+                for &v in &views {
+                    for q in 0..ml {
+                        let at = ((groups[v] * ml + q) * nt + t) * mb;
+                        out.extend_from_slice(&maps.texels[at..at + mb]);
+                    }
+                }
+                out.resize(start + record, 0);
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Rows of a linear texture of `n` elements on a device whose 2D textures
@@ -814,15 +892,21 @@ impl Renderer {
         &self,
         device: &wgpu::Device,
         layout: MaterialLayout,
+        shading: Shading,
     ) -> Result<wgpu::ComputePipeline, RenderError> {
         let mut cache = self.resolve_pipelines.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, p)) = cache.iter().find(|(l, _)| *l == layout) {
+        if let Some((_, p)) = cache.iter().find(|(k, _)| *k == (layout, shading)) {
             return Ok(p.clone());
         }
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
-        let mut constants: Vec<(&str, f64)> =
-            vec![("VIEW_TAPS", taps(self.interpolation.views)), ("LIGHT_TAPS", taps(self.interpolation.lights))];
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        let mut constants: Vec<(&str, f64)> = vec![
+            ("VIEW_TAPS", taps(self.interpolation.views)),
+            ("LIGHT_TAPS", taps(self.interpolation.lights)),
+            ("ENVIRONMENT", flag(shading == Shading::Environment)),
+            ("SHADOWS", flag(shading == Shading::LocalShadows)),
+        ];
         constants.extend(LAYOUT_CONSTANTS.iter().zip(layout).map(|(&n, v)| (n, f64::from(v))));
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("srtf resolve"),
@@ -835,7 +919,7 @@ impl Renderer {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(unsupported(&e));
         }
-        cache.push((layout, pipeline.clone()));
+        cache.push(((layout, shading), pipeline.clone()));
         Ok(pipeline)
     }
 
@@ -874,20 +958,23 @@ impl Renderer {
                 }
             }
         }
-        // The four arrays' codes in one buffer, each starting on a whole
-        // texel of four words (so that an RGBA texel of a 16-bit or f32
-        // array never straddles two), but for the weights where they fit
-        // uniform buffers.
+        // The codes in one texture, each array starting on a whole texel of
+        // four words (so that an RGBA texel of a 16-bit or f32 array never
+        // straddles two): the view taps' records (maps and core), the
+        // weights where they do not fit uniform buffers, the shell SH.
         let weight_ubos = weight_uniforms(&m.weights, wc);
+        let taps = tap_records(&m.maps, &m.core, m.view_n, m.view_block)?;
         let mut codes: Vec<u8> = Vec::new();
         let mut code_base = [0u32; 4];
-        for (i, a) in arrays.iter().enumerate() {
+        for (i, part) in [Some(taps), weight_ubos.is_none().then(|| records(&m.weights)), Some(records(&m.sh))]
+            .into_iter()
+            .enumerate()
+        {
             code_base[i] = (codes.len() / 4) as u32;
-            if i == 1 && weight_ubos.is_some() {
-                continue;
+            if let Some(bytes) = part {
+                codes.extend_from_slice(&bytes);
+                codes.resize(codes.len().next_multiple_of(16), 0);
             }
-            codes.extend_from_slice(&records(a));
-            codes.resize(codes.len().next_multiple_of(16), 0);
         }
         let uniform = MaterialU {
             grid: [m.texels[0] as u32, m.texels[1] as u32, m.view_n as u32, m.light_n as u32],
@@ -918,7 +1005,6 @@ impl Renderer {
             code_base[0],
             code_base[1],
             code_base[2],
-            code_base[3],
             param_base[0],
             param_base[1],
             param_base[2],
@@ -927,7 +1013,12 @@ impl Renderer {
             u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
             u32::from(weight_ubos.is_some()),
         ];
-        let resolve = self.resolve_pipeline(device, layout)?;
+        let [local, shadows, environment] = Shading::ALL;
+        let resolve = [
+            self.resolve_pipeline(device, layout, local)?,
+            self.resolve_pipeline(device, layout, shadows)?,
+            self.resolve_pipeline(device, layout, environment)?,
+        ];
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf material"),
             contents: bytemuck::bytes_of(&uniform),
@@ -1137,7 +1228,8 @@ impl Renderer {
             contents: bytemuck::bytes_of(&[(tb * tb) as u32, 0, 0, 0]),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        // Local mode: one texel per light. Environment: the local light
+        // Local mode: one texel per light and vertex, light-major (texel
+        // `l * vertices + v`). Environment, per vertex: the local light
         // vector's coefficients four at a time in three texels (12 floats,
         // packed as `resolve.wgsl`'s `terms4` reads them), then the core term.
         let stride = MAX_LIGHTS.max(3 * (tb * tb).div_ceil(4) + 1);
@@ -1578,7 +1670,7 @@ impl Renderer {
                 label: Some("srtf resolve"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&material.resolve);
+            pass.set_pipeline(&material.resolve[Shading::of(local, shadows) as usize]);
             pass.set_bind_group(0, &resolve_bg, &[]);
             pass.set_bind_group(1, &material.bind_group, &[]);
             pass.dispatch_workgroups_indirect(&targets.covered, 0);
@@ -1664,6 +1756,60 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn tap_records_hold_each_view_block_s_core_and_maps() {
+        use crate::compress::quant::{Packed, Shape};
+        // Each byte holds its own index mod 251, so a byte out of place shows.
+        let packed = |format: Format, shape: Shape| Packed {
+            format,
+            shape,
+            scale: vec![1.0; shape.maps()],
+            offset: vec![0.0; shape.maps()],
+            values: vec![0.0; shape.maps() * shape.len()],
+            texels: (0..shape.lanes() * format.bytes()).map(|b| (b % 251) as u8).collect(),
+        };
+        let nt = 5;
+        // A 3 x 3 view grid in blocks of 2 (four groups, the edge ones
+        // smaller), unorm8 core (RGB), unorm16 maps of 6 scalars (two layers).
+        for (n, block, groups) in [(3, 2, 4), (3, 1, 9), (1, 1, 1)] {
+            let core = packed(Format::Unorm8, Shape { units: n * n, scalars: 3, width: nt, height: 1 });
+            let maps = packed(Format::Unorm16, Shape { units: groups, scalars: 6, width: nt, height: 1 });
+            let r = tap_records(&maps, &core, n, block).unwrap();
+            // 4 x 4 core bytes + 4 x 2 layers x 8 bytes = 80 bytes a record.
+            let record = 80;
+            let nb = (n - 1).max(1);
+            assert_eq!(r.len(), nb * nb * nt * record, "n {n}");
+            let group_of = crate::compress::local::view_groups(n, block).0;
+            for bi in 0..nb {
+                for ai in 0..nb {
+                    for t in 0..nt {
+                        let at = ((bi * nb + ai) * nt + t) * record;
+                        for c in 0..4 {
+                            let v = (bi + c / 2).min(n - 1) * n + (ai + c % 2).min(n - 1);
+                            for j in 0..3 {
+                                let lane = core.shape.lane(v * 3 + j, t);
+                                assert_eq!(
+                                    r[at + c * 4 + j],
+                                    core.texels[lane],
+                                    "n {n} block {bi},{ai} t {t} corner {c}"
+                                );
+                            }
+                            for s in 0..6 {
+                                let lane = maps.shape.lane(group_of[v] * 6 + s, t);
+                                let o = at + 16 + (c * 2 + s / 4) * 8 + (s % 4) * 2;
+                                assert_eq!(r[o..o + 2], maps.texels[2 * lane..2 * lane + 2], "map {s} corner {c}");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // A core that is not one layer per view is refused, not misread.
+        let core = packed(Format::Unorm8, Shape { units: 4, scalars: 3, width: nt, height: 1 });
+        let maps = packed(Format::Unorm8, Shape { units: 9, scalars: 4, width: nt, height: 1 });
+        assert!(tap_records(&maps, &core, 3, 1).is_err());
     }
 
     #[test]
