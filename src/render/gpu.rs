@@ -3,11 +3,14 @@
 //!
 //! # Design
 //! - **Resident assets.** [`Renderer::upload_material`] puts the compressed
-//!   material's packed arrays (exactly the bytes of
-//!   [`Compressed::uploads`], each array padded to a whole texel of four
-//!   words and the whole to whole rows of a linear texture, so the reported
-//!   ratio is what the GPU holds to within one 64 KiB row) into a texture
-//!   of four words a texel; [`Renderer::upload_object`] puts the mesh,
+//!   material's packed arrays into a texture of four words a texel: the
+//!   shell SH and the weights (where they are not in uniform buffers) as
+//!   the bytes of [`Compressed::uploads`], reordered by record; the maps and
+//!   the core by 2 x 2 block of the view grid (`tap_records`), so that a
+//!   pixel's four view taps read adjacent texels, which repeats each view's
+//!   codes in up to four blocks ([`GpuMaterial::bytes`] counts what the GPU
+//!   holds: 22.5 MB for the jade material's 15.9 MB of codes).
+//!   [`Renderer::upload_object`] puts the mesh,
 //!   the per-vertex `L_c` coefficients and the transfer matrices into
 //!   others. Both stay until their handles drop. A frame uploads only its
 //!   parameters (one uniform, the lights' SH values or the environment's SH
@@ -27,10 +30,13 @@
 //!   and executes every side of a branch that is not uniform, every case of
 //!   a switch on a value read from a buffer, and keeps loops over such
 //!   counts rolled. Hence the compaction (an early return on background
-//!   pixels saved nothing: every pixel paid for the whole shading), and one
-//!   shading pipeline per material layout ([`GpuMaterial`] holds it): the
-//!   layout (grid, terms, formats) enters `resolve.wgsl` as override
-//!   constants, so that the decode is one case and the loops unroll.
+//!   pixels saved nothing: every pixel paid for the whole shading), and
+//!   shading pipelines per material layout and mode ([`GpuMaterial`] holds
+//!   three: local, local with shadows, environment): the layout (grid,
+//!   terms, formats) and the mode enter `resolve.wgsl` as override
+//!   constants, so that the decode is one case, the loops unroll, and a
+//!   local frame does not run the environment's code masked off (it did
+//!   while the mode was a frame value: 23 % of a local frame).
 //! - **Linear textures read with texel fetches, never the sampler.**
 //!   Every lookup of the SRTF is an explicit bilinear blend over the
 //!   hemisphere grid's samples (the hemisphere map is not a texture's
