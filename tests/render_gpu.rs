@@ -67,14 +67,17 @@ struct Compared {
 
 /// Renders on both and compares over the pixels both see alike.
 fn compare(gpu: &Gpu, material: Compressed, params: FrameParams) -> Compared {
-    let obj = object();
+    compare_object(gpu, object(), material, params)
+}
+
+fn compare_object(gpu: &Gpu, obj: &'static ObjectAsset, material: Compressed, params: FrameParams) -> Compared {
     let cpu = cpu::render(obj, &material, &params).unwrap();
     let p2 = params.clone();
     let frame = gpu
         .run(move |ctx| {
             let r = Renderer::new(&ctx.device).unwrap();
             let m = r.upload_material(ctx, &material).unwrap();
-            let o = r.upload_object(ctx, object()).unwrap();
+            let o = r.upload_object(ctx, obj).unwrap();
             (r.render(ctx, &m, &o, &p2, true).unwrap(), m.weights_in_uniforms())
         })
         .unwrap();
@@ -372,4 +375,71 @@ fn the_lighting_cache_reuses_only_what_is_unchanged() {
     assert_ne!(sums[1], sums[2], "a new light changes the frame");
     assert_ne!(sums[4], sums[5], "the environment changes the frame");
     assert_ne!(sums[3], sums[4], "the other object is another frame");
+}
+
+/// The torus inside out (each triangle's winding reversed, normals and
+/// bitangents flipped): the camera sees the tube's near walls from behind
+/// (back faces) and, through them, the far walls' insides, which now face
+/// it.
+fn inside_out_torus() -> &'static ObjectAsset {
+    static O: OnceLock<ObjectAsset> = OnceLock::new();
+    O.get_or_init(|| {
+        let (mut mesh, _) = srtf::mesh::builtin::torus(6.0, 2.5, 64, 32).unwrap();
+        for t in &mut mesh.triangles {
+            t.swap(1, 2);
+        }
+        for n in &mut mesh.normals {
+            *n = -*n;
+        }
+        for t in &mut mesh.tangents {
+            t.w = -t.w;
+        }
+        let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).unwrap();
+        let settings = srtf::object::ObjectSettings::default();
+        let cancel = std::sync::atomic::AtomicBool::new(false);
+        ObjectAsset::precompute(mesh, tables(), "jade", &core, &settings, &|_| {}, &cancel).unwrap()
+    })
+}
+
+fn camera_direction() -> DVec3 {
+    DVec3::new(0.2, 1.0, 0.7)
+}
+
+#[test]
+fn a_pixel_shows_the_first_front_face_behind_back_faces() {
+    // The GPU culls back faces; the CPU twin's rays pass through them
+    // (`Bvh::intersect_front`), as the reference's camera rays do. First,
+    // that the scene exercises it: many rays along the view meet a back
+    // face first and a front face behind it.
+    let obj = inside_out_torus();
+    let mesh = &obj.mesh;
+    let bvh = srtf::geom::bvh::Bvh::new(&mesh.positions, &mesh.triangles);
+    let d = -camera_direction().normalize().as_vec3();
+    let (right, up) = d.any_orthonormal_pair();
+    let (mut back_first, mut through) = (0, 0);
+    for i in 0..80 {
+        for j in 0..80 {
+            let o = -20.0 * d + right * (i as f32 / 79.0 - 0.5) * 20.0 + up * (j as f32 / 79.0 - 0.5) * 20.0;
+            if let Some(h) = bvh.intersect(o, d, 0.0, f32::INFINITY)
+                && !h.front
+            {
+                back_first += 1;
+                if bvh.intersect_front(o, d, 0.0, f32::INFINITY).is_some() {
+                    through += 1;
+                }
+            }
+        }
+    }
+    assert!(
+        back_first > 300 && through > 150,
+        "{back_first} rays meet a back face first, {through} a front face behind"
+    );
+    // Then that the GPU and its twin see the same triangles and radiance:
+    // a GPU that drew back faces (or a twin that stopped at them) would
+    // disagree on every such pixel.
+    let Some(gpu) = gpu() else { return };
+    let mut params = FrameParams::local(framing_camera(&mesh, camera_direction(), DVec3::Y), 160, 120, sun());
+    params.shadows = false;
+    let c = compare_object(&gpu, obj, compressed(Quant::Auto { tolerance: 0.005 }), params);
+    check("inside-out torus, local", &c);
 }

@@ -288,7 +288,17 @@ impl Bvh {
     /// (`dir` need not be unit; `t` is in its units), in f32.
     pub fn intersect(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
         let ray = Ray32::new(origin, dir, t_min, t_max)?;
-        let mut q = Closest32 { ray, best: None };
+        let mut q = Closest32 { ray, best: None, front_only: false };
+        self.traverse(&mut q);
+        q.best.map(|(k, t, u, v, front)| Hit { t, triangle: self.ids[k], u, v, front })
+    }
+
+    /// The closest front-facing hit with `t_min < t < t_max` (back faces are
+    /// passed through, as a rasteriser that culls them sees the scene, and
+    /// as the reference's camera rays enter the object), in f32.
+    pub fn intersect_front(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
+        let ray = Ray32::new(origin, dir, t_min, t_max)?;
+        let mut q = Closest32 { ray, best: None, front_only: true };
         self.traverse(&mut q);
         q.best.map(|(k, t, u, v, front)| Hit { t, triangle: self.ids[k], u, v, front })
     }
@@ -470,6 +480,8 @@ fn axes(abs: [f64; 3], d: [f64; 3]) -> [usize; 3] {
 struct Closest32 {
     ray: Ray32,
     best: Option<(usize, f32, f32, f32, bool)>,
+    /// Whether back-facing hits are passed through.
+    front_only: bool,
 }
 
 impl Query for Closest32 {
@@ -483,7 +495,9 @@ impl Query for Closest32 {
 
     fn leaf(&mut self, tris: &[[Vec3; 3]], first: usize) -> bool {
         for (i, tri) in tris.iter().enumerate() {
-            if let Some((t, u, v, front)) = self.ray.triangle(tri, self.ray.t_max) {
+            if let Some((t, u, v, front)) = self.ray.triangle(tri, self.ray.t_max)
+                && (front || !self.front_only)
+            {
                 self.ray.t_max = t;
                 self.best = Some((first + i, t, u, v, front));
             }
@@ -681,6 +695,40 @@ mod tests {
         }
         // Enough of both kinds of hit for the test to mean something.
         assert!(hits > 800 && fronts > 300 && hits - fronts > 300, "{hits} hits, {fronts} front");
+    }
+
+    #[test]
+    fn intersect_front_passes_through_back_faces() {
+        // Two triangles facing +z at z = 0 and 1, one facing -z at z = -1.
+        let pos = [
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, 0.0, 1.0),
+            Vec3::new(1.0, 0.0, 1.0),
+            Vec3::new(0.0, 1.0, 1.0),
+            Vec3::new(0.0, 0.0, -1.0),
+            Vec3::new(0.0, 1.0, -1.0),
+            Vec3::new(1.0, 0.0, -1.0),
+        ];
+        let bvh = Bvh::new(&pos, &[[0, 1, 2], [3, 4, 5], [6, 7, 8]]);
+        let at = |z: f32| Vec3::new(0.2, 0.2, z);
+        // From above, going down: the top triangle's front first, either way.
+        let h = bvh.intersect_front(at(2.0), -Vec3::Z, 0.0, f32::INFINITY).unwrap();
+        assert!(h.front && h.triangle == 1 && (h.t - 1.0).abs() < 1e-6, "{h:?}");
+        // From between the lower two, going up: `intersect` stops at the
+        // middle one's back, `intersect_front` passes through both backs and
+        // misses.
+        let h = bvh.intersect(at(-0.5), Vec3::Z, 0.0, f32::INFINITY).unwrap();
+        assert!(!h.front && h.triangle == 0, "{h:?}");
+        assert!(bvh.intersect_front(at(-0.5), Vec3::Z, 0.0, f32::INFINITY).is_none());
+        // From below the -z-facing one, going up: its front.
+        let h = bvh.intersect_front(at(-2.0), Vec3::Z, 0.0, f32::INFINITY).unwrap();
+        assert!(h.front && h.triangle == 2 && (h.t - 1.0).abs() < 1e-6, "{h:?}");
+        // From above going down, past the top one (t_min beyond it): the
+        // middle one's front, not the lowest one's back further on.
+        let h = bvh.intersect_front(at(2.0), -Vec3::Z, 1.5, f32::INFINITY).unwrap();
+        assert!(h.front && h.triangle == 0 && (h.t - 2.0).abs() < 1e-6, "{h:?}");
     }
 
     #[test]

@@ -93,12 +93,11 @@ pub fn render(
                     let sx = 2.0 * (col as f64 + (si as f64 + 0.5) / s as f64) / width as f64 - 1.0;
                     let sy = 1.0 - 2.0 * (row as f64 + (sj as f64 + 0.5) / s as f64) / height as f64;
                     let (o, d) = rays.ray(sx, sy);
-                    let Some(hit) = bvh.intersect(o.as_vec3(), d.as_vec3(), 0.0, f32::INFINITY) else {
+                    // The first front-facing hit, as the reference's camera
+                    // rays enter the object and the GPU's culling sees it.
+                    let Some(hit) = bvh.intersect_front(o.as_vec3(), d.as_vec3(), 0.0, f32::INFINITY) else {
                         continue;
                     };
-                    if !hit.front {
-                        continue;
-                    }
                     hits += 1;
                     let tri = hit.triangle as usize;
                     let x = surface_point(mesh, tri, hit.u, hit.v, tables.tile_mm, tables.settings.texels);

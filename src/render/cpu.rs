@@ -23,7 +23,9 @@ use crate::sh;
 pub struct CpuFrame {
     /// Linear radiance (row 0 at the top).
     pub image: Image,
-    /// Per pixel, the triangle hit plus one (0: background or a back face).
+    /// Per pixel, the front-facing triangle hit plus one (0: background; a
+    /// ray passes through back faces, as the GPU's visibility pass culls
+    /// them).
     pub triangle: Vec<u32>,
     /// Per pixel, whether the texel under the hit is ambiguous.
     pub ambiguous: Vec<bool>,
@@ -58,12 +60,9 @@ pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams)
             let sx = 2.0 * (col as f64 + 0.5) / w as f64 - 1.0;
             let sy = 1.0 - 2.0 * (row as f64 + 0.5) / h as f64;
             let (o, d) = rays.ray(sx, sy);
-            let Some(hit) = bvh.intersect(o.as_vec3(), d.as_vec3(), 0.0, f32::INFINITY) else {
+            let Some(hit) = bvh.intersect_front(o.as_vec3(), d.as_vec3(), 0.0, f32::INFINITY) else {
                 return ([0.0; 3], 0, false);
             };
-            if !hit.front {
-                return ([0.0; 3], 0, false);
-            }
             let tri = hit.triangle as usize;
             let x = surface_point(mesh, tri, hit.u, hit.v, tile, texels);
             let idx = mesh.triangles[tri].map(|i| i as usize);

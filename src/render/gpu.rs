@@ -18,7 +18,9 @@
 //! - **Passes per frame.** (1) a compute pass per vertex (`vertex.wgsl`)
 //!   dots the vertex's coefficients with the frame's lighting; (2) in local
 //!   mode with shadows, a depth-only pass per light into a shadow-map array
-//!   layer; (3) a visibility pass (`raster.wgsl`) writes the triangle and
+//!   layer; (3) a visibility pass (`raster.wgsl`, back faces culled: a
+//!   pixel shows the first front face along its ray, as the CPU twin's
+//!   rays and the reference's camera rays do) writes the triangle and
 //!   barycentrics per pixel and clears the frame; (4) a compute pass
 //!   (`compact.wgsl`) lists the covered pixels; (5) a compute pass
 //!   (`resolve.wgsl`), dispatched indirectly over that list, shades each
@@ -809,7 +811,9 @@ impl Renderer {
                 compilation_options: Default::default(),
                 buffers: &corners,
             },
-            primitive: wgpu::PrimitiveState::default(),
+            // Back faces culled: a pixel shows the first front face along
+            // its ray, as the CPU twin's rays do (`Bvh::intersect_front`).
+            primitive: wgpu::PrimitiveState { cull_mode: Some(wgpu::Face::Back), ..Default::default() },
             depth_stencil: Some(depth_state(DEPTH)),
             multisample: wgpu::MultisampleState::default(),
             fragment: Some(wgpu::FragmentState {
