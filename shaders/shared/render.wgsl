@@ -71,7 +71,9 @@ struct Material {
     terms: vec4<u32>,
     // Formats of maps, weights, shell SH, core.
     formats: vec4<u32>,
-    // Word offsets of their codes in the one code buffer.
+    // Word offsets in the codes texture of the view taps' records (maps and
+    // core), the weights and the shell SH; w unused. (`resolve.wgsl` takes
+    // them as override constants.)
     code_base: vec4<u32>,
     // Offsets (vec4s into `layer_params`) of the per-layer scales and
     // offsets of maps, weights, shell SH, core.
