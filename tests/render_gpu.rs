@@ -132,7 +132,7 @@ fn check(name: &str, c: &Compared) {
 }
 
 fn camera() -> MeshCamera {
-    framing_camera(&object().mesh, DVec3::new(0.2, 1.0, 0.7), DVec3::Y)
+    framing_camera(&object().mesh, camera_direction(), DVec3::Y)
 }
 
 #[test]
@@ -384,7 +384,7 @@ fn the_lighting_cache_reuses_only_what_is_unchanged() {
 fn inside_out_torus() -> &'static ObjectAsset {
     static O: OnceLock<ObjectAsset> = OnceLock::new();
     O.get_or_init(|| {
-        let (mut mesh, _) = srtf::mesh::builtin::torus(6.0, 2.5, 64, 32).unwrap();
+        let mut mesh = render_common::torus_mesh();
         for t in &mut mesh.triangles {
             t.swap(1, 2);
         }
@@ -394,10 +394,7 @@ fn inside_out_torus() -> &'static ObjectAsset {
         for t in &mut mesh.tangents {
             t.w = -t.w;
         }
-        let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).unwrap();
-        let settings = srtf::object::ObjectSettings::default();
-        let cancel = std::sync::atomic::AtomicBool::new(false);
-        ObjectAsset::precompute(mesh, tables(), "jade", &core, &settings, &|_| {}, &cancel).unwrap()
+        render_common::jade_object(mesh, tables())
     })
 }
 
@@ -430,6 +427,7 @@ fn a_pixel_shows_the_first_front_face_behind_back_faces() {
             }
         }
     }
+    eprintln!("inside-out torus: {back_first} of 6400 rays meet a back face first, {through} a front face behind");
     assert!(
         back_first > 300 && through > 150,
         "{back_first} rays meet a back face first, {through} a front face behind"
@@ -438,7 +436,7 @@ fn a_pixel_shows_the_first_front_face_behind_back_faces() {
     // a GPU that drew back faces (or a twin that stopped at them) would
     // disagree on every such pixel.
     let Some(gpu) = gpu() else { return };
-    let mut params = FrameParams::local(framing_camera(&mesh, camera_direction(), DVec3::Y), 160, 120, sun());
+    let mut params = FrameParams::local(framing_camera(mesh, camera_direction(), DVec3::Y), 160, 120, sun());
     params.shadows = false;
     let c = compare_object(&gpu, obj, compressed(Quant::Auto { tolerance: 0.005 }), params);
     check("inside-out torus, local", &c);

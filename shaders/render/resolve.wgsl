@@ -233,13 +233,20 @@ fn fetch(a: u32, unit: u32, i: u32, q: u32) -> vec4<f32> {
     } else if size % 2u == 0u {
         s_max = 2u;
     }
-    var w = vec4<u32>(record_word(t0, s, q * n, s_max), 0u, 0u, 0u);
+    return record_layer(f, t0, s, q * n, s_max);
+}
+
+// The RGBA layer of format `f` whose first word is word `k` of the record
+// whose first word is word `s <= s_max` of texel `t0` (see `record_word`).
+fn record_layer(f: u32, t0: u32, s: u32, k: u32, s_max: u32) -> vec4<f32> {
+    let n = words(f);
+    var w = vec4<u32>(record_word(t0, s, k, s_max), 0u, 0u, 0u);
     if n > 1u {
-        w.y = record_word(t0, s, q * n + 1u, s_max);
+        w.y = record_word(t0, s, k + 1u, s_max);
     }
     if n > 2u {
-        w.z = record_word(t0, s, q * n + 2u, s_max);
-        w.w = record_word(t0, s, q * n + 3u, s_max);
+        w.z = record_word(t0, s, k + 2u, s_max);
+        w.w = record_word(t0, s, k + 3u, s_max);
     }
     return decode(f, w);
 }
@@ -263,21 +270,10 @@ fn tap_record(base: u32, texel: u32) -> u32 {
 // unroll) the fetches of one texel for several layers and corners are the
 // same expression, which the compiler merges: in unorm8 at k = 8 the core
 // and the maps of the four view taps are three fetches.
+// (A tap record starts on a whole texel; the nearest variant's `k` varies
+// per lane, which `record_word` serves with `s_max = 0` as well.)
 fn tap_layer(f: u32, t0: u32, k: u32) -> vec4<f32> {
-    let n = words(f);
-    var w = vec4<u32>(tap_word(t0, k), 0u, 0u, 0u);
-    if n > 1u {
-        w.y = tap_word(t0, k + 1u);
-    }
-    if n > 2u {
-        w.z = tap_word(t0, k + 2u);
-        w.w = tap_word(t0, k + 3u);
-    }
-    return decode(f, w);
-}
-
-fn tap_word(t0: u32, k: u32) -> u32 {
-    return textureLoad(codes, linear_texel(t0 + k / 4u), 0)[k % 4u];
+    return record_layer(f, t0, 0u, k, 0u);
 }
 
 // Word `k` of the record whose first word is word `s <= s_max` of texel

@@ -55,7 +55,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
             // Light-major: a light's terms of neighbouring vertices are
             // neighbouring texels (the shading pass reads one texel a
             // vertex, where vertex-major at the environment's stride put
-            // each in its own cache line: 6 % of a local frame's samples).
+            // each in its own cache line).
             textureStore(shading, linear_texel(l * frame.flags.w + v), vec4<f32>(acc, 0.0));
         }
         return;

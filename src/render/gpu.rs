@@ -194,7 +194,9 @@ pub struct GpuMaterial {
     /// [`Shading`] variant (in the order of [`Shading::ALL`]).
     resolve: [wgpu::ComputePipeline; 3],
     texels: [usize; 2],
-    /// Bytes uploaded: packed arrays, per-layer scales and offsets.
+    /// Bytes the GPU holds for it: the codes texture (whole rows; the view
+    /// taps' records repeat the maps and the core, see `tap_records`), the
+    /// per-layer scales and offsets and the weights' uniform buffers.
     pub bytes: u64,
     weights_uniform: bool,
     _buffers: Vec<wgpu::Buffer>,
@@ -568,18 +570,24 @@ fn unsupported(e: &wgpu::Error) -> RenderError {
 /// The same bytes, reordered.
 fn records(a: &crate::compress::quant::Packed) -> Vec<u8> {
     let shape = &a.shape;
-    let (layers, len) = (shape.layers_per_unit(), shape.len());
-    let tb = 4 * a.format.bytes();
     let mut out = Vec::with_capacity(a.texels.len());
     for unit in 0..shape.units {
-        for i in 0..len {
-            for q in 0..layers {
-                let at = ((unit * layers + q) * len + i) * tb;
-                out.extend_from_slice(&a.texels[at..at + tb]);
+        for i in 0..shape.len() {
+            for q in 0..shape.layers_per_unit() {
+                out.extend_from_slice(layer_codes(a, unit, q, i));
             }
         }
     }
     out
+}
+
+/// The codes of RGBA layer `q` of `unit` at domain index `i` in the asset's
+/// layer-major layout (`((unit * L + q) * len + i)`; [`crate::compress::quant`]).
+fn layer_codes(a: &crate::compress::quant::Packed, unit: usize, q: usize, i: usize) -> &[u8] {
+    let shape = &a.shape;
+    let tb = 4 * a.format.bytes();
+    let at = ((unit * shape.layers_per_unit() + q) * shape.len() + i) * tb;
+    &a.texels[at..at + tb]
 }
 
 /// The view taps' records of a material's maps and core, as `resolve.wgsl`
@@ -620,13 +628,11 @@ fn tap_records(
             for t in 0..nt {
                 let start = out.len();
                 for &v in &views {
-                    let at = (v * nt + t) * cb;
-                    out.extend_from_slice(&core.texels[at..at + cb]);
+                    out.extend_from_slice(layer_codes(core, v, 0, t));
                 }
                 for &v in &views {
                     for q in 0..ml {
-                        let at = ((groups[v] * ml + q) * nt + t) * mb;
-                        out.extend_from_slice(&maps.texels[at..at + mb]);
+                        out.extend_from_slice(layer_codes(maps, groups[v], q, t));
                     }
                 }
                 out.resize(start + record, 0);

@@ -34,7 +34,16 @@ pub fn jade_tables() -> Tables {
 
 /// The torus (6 mm and 2.5 mm radii, 64 x 32 segments) made of `tables` over marble.
 pub fn jade_torus(tables: &Tables) -> ObjectAsset {
-    let (mesh, _) = torus(6.0, 2.5, 64, 32).unwrap();
+    jade_object(torus_mesh(), tables)
+}
+
+/// The mesh of [`jade_torus`].
+pub fn torus_mesh() -> srtf::mesh::Mesh {
+    torus(6.0, 2.5, 64, 32).unwrap().0
+}
+
+/// `mesh` made of `tables` over marble, default object settings.
+pub fn jade_object(mesh: srtf::mesh::Mesh, tables: &Tables) -> ObjectAsset {
     let core = HomogeneousCore::measured("marble", 0.0).unwrap();
     ObjectAsset::precompute(mesh, tables, "jade", &core, &ObjectSettings::default(), &|_| {}, &AtomicBool::new(false))
         .unwrap()
