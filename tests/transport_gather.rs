@@ -150,7 +150,14 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
     let fine = run(
         &vol,
         Settings {
-            gather: GatherSettings { texel_samples: 4, bands: 4, cell: [1, 1, 1], lattice: 3, batches: 4 },
+            gather: GatherSettings {
+                texel_samples: 4,
+                bands: 4,
+                cell: [1, 1, 1],
+                lattice: 0,
+                chord_steps: 4,
+                batches: 4,
+            },
             ..base.clone()
         },
     );
@@ -160,11 +167,12 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
         "default: bias {bc:.4} (diff {ec:.4}, own se {ac:.4}, photon se {pc:.4}); refined: bias {bf:.4} (diff {ef:.4}, own se {af:.4})"
     );
     let fc = rel_rms(&coarse.f_core, &photon.f_core);
-    // Measured: 0.054 at the defaults, 0.037 refined (f_core 0.076 and
-    // 0.039); allowances of about 1.5x. The bias must fall as the
+    // Measured: 0.054 at the defaults, 0.018 refined (exact depths, four
+    // steps a chord, 4 x 4 rays a voxel, one-voxel cells, 4 bands; f_core
+    // 0.076 and 0.039); allowances of about 1.5x. The bias must fall as the
     // discretisation is refined, which is what makes the estimator converge.
     assert!(bc < 0.08, "default-setting bias {bc}");
-    assert!(bf < 0.055 && bf < 0.85 * bc, "refined bias {bf} against {bc}");
+    assert!(bf < 0.027 && bf < 0.5 * bc, "refined bias {bf} against {bc}");
     let fcf = rel_rms(&fine.f_core, &photon.f_core);
     assert!(fc < 0.11 && fcf < 0.06 && fcf < 0.7 * fc, "f_core {fc} refined {fcf}");
     // The tables' spatial means, which set a frame's brightness: weighted by
@@ -191,6 +199,40 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
 }
 
 #[test]
+fn single_scattering_converges_to_the_photon_estimator_with_exact_depths() {
+    // Single scattering alone (`max_order: 1`) on the hard volume, where
+    // mesostructure casts shadow edges into the medium. The photon estimator
+    // is unbiased; the gather's single scattering is deterministic, so the
+    // RMS difference is the gather's bias plus the photon run's own noise
+    // (`pse`, its reported relative standard error).
+    let vol = meso();
+    let base = Settings { texels: [4, 4], max_order: 1, ..small(4, 4, 20_000) };
+    let photon =
+        run(&vol, Settings { estimator: Estimator::Photon, batches: 16, photons: 60_000, seed: 3, ..base.clone() });
+    let pse = rel_se(&photon.f_shell, &photon.f_shell_se);
+    let gather = |g: GatherSettings| {
+        let t = run(&vol, Settings { gather: g, ..base.clone() });
+        assert!(t.f_shell_se.iter().all(|&x| x == 0.0), "single scattering carries no noise");
+        rel_rms(&t.f_shell, &photon.f_shell)
+    };
+    let g = GatherSettings::default();
+    let lattice = gather(g.clone());
+    let exact = GatherSettings { lattice: 0, texel_samples: 4, ..g.clone() };
+    let one_step = gather(exact.clone());
+    let four_steps = gather(GatherSettings { chord_steps: 4, ..exact });
+    eprintln!("photon se {pse:.4}; lattice {lattice:.4}, exact with 1 step {one_step:.4}, 4 steps {four_steps:.4}");
+    // Measured: se 0.0047; 0.097 (the lattice smears the shadow edges),
+    // 0.047 (exact depths at the chords' ends, taken linear between them),
+    // 0.0060 (four steps a chord: what is left is about the photon run's
+    // noise). The refined setting must agree within 3 standard errors of
+    // the photon run, and each refinement must be resolved.
+    assert!(pse > 0.0 && pse < 0.01, "photon se {pse}");
+    assert!(four_steps < 3.0 * pse, "exact depths, 4 steps: {four_steps} against se {pse}");
+    assert!(one_step > 3.0 * four_steps, "steps a chord: {one_step} against {four_steps}");
+    assert!(lattice > 1.5 * one_step && lattice > 10.0 * pse, "lattice {lattice} against exact {one_step}");
+}
+
+#[test]
 fn bad_gather_settings_are_refused_with_the_field_named() {
     let vol = slab(2, 0.3, [2.0; 3], [0.8; 3], 0.0);
     let g = GatherSettings::default();
@@ -199,6 +241,8 @@ fn bad_gather_settings_are_refused_with_the_field_named() {
         (GatherSettings { bands: 5, ..g.clone() }, "bands"),
         (GatherSettings { cell: [1, 0, 1], ..g.clone() }, "cell"),
         (GatherSettings { lattice: 9, ..g.clone() }, "lattice"),
+        (GatherSettings { chord_steps: 0, ..g.clone() }, "chord_steps"),
+        (GatherSettings { chord_steps: 17, ..g.clone() }, "chord_steps"),
         (GatherSettings { batches: 1, ..g.clone() }, "batches"),
     ] {
         let e = Precompute::new(&vol, Settings { gather, ..small(2, 2, 100) }).err().expect("refused").to_string();

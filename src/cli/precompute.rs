@@ -99,9 +99,13 @@ pub struct GatherArgs {
     #[arg(long, value_delimiter = ',', default_value = "2,2,2")]
     pub cell: Vec<usize>,
     /// Gather estimator: lattice points per voxel side for the optical depth
-    /// towards each light.
+    /// towards each light (0: exact voxel walks from every point, slow).
     #[arg(long, default_value_t = GatherSettings::default().lattice)]
     pub lattice: usize,
+    /// Gather estimator: steps per voxel chord of a view ray, between which
+    /// the optical depth towards a light is taken linear.
+    #[arg(long, default_value_t = GatherSettings::default().chord_steps)]
+    pub chord_steps: usize,
     /// Gather estimator: independent photon batches (standard errors).
     #[arg(long, default_value_t = GatherSettings::default().batches)]
     pub gather_batches: u32,
@@ -119,6 +123,7 @@ impl GatherArgs {
             bands: self.bands,
             cell,
             lattice: self.lattice,
+            chord_steps: self.chord_steps,
             batches: self.gather_batches,
         })
     }

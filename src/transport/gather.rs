@@ -13,13 +13,20 @@
 //!   the corners of a lattice (`lattice` points per voxel side) and
 //!   interpolated trilinearly. Each texel's view rays (`texel_samples^2` at
 //!   the centres of a regular grid over its footprint: the box filter of
-//!   PHYSICS.md by the midpoint rule) are walked voxel by voxel; on a voxel
-//!   segment of length `s` the medium is constant and `tau_l` is taken as
-//!   linear between the segment's ends, so the segment's single scattering
+//!   PHYSICS.md by the midpoint rule) are walked voxel by voxel; each voxel
+//!   chord is cut into `chord_steps` segments, on a segment of length `s`
+//!   the medium is constant and `tau_l` is taken as linear between the
+//!   segment's ends, so the segment's single scattering
 //!   `sigma_s p(-w_l . w_v) T_v0 integral_0^s exp(-sigma_t u - tau_l(u)) du`
 //!   is closed-form. Exact wherever `tau_l` is linear along the segment
-//!   (every homogeneous flat slab); elsewhere the interpolation error falls
-//!   with the lattice spacing.
+//!   (every homogeneous flat slab). Elsewhere two errors remain: the
+//!   lattice's interpolation of `tau_l`, which smears the shadow edges that
+//!   mesostructure casts (first order in the spacing), and the kinks of
+//!   `tau_l` within a segment. `lattice: 0` replaces the lattice by a walk
+//!   from every segment end (exact, and tens of times slower), so that
+//!   with `chord_steps` and `texel_samples` the single scattering converges
+//!   to the exact value (BENCHMARKS.md measures it against the photon
+//!   estimator).
 //! - **Multiple scattering from angular moments.** Photons from the light
 //!   (exact free flights in the piecewise-constant medium, Russian roulette)
 //!   tally, after their first scattering, track-length estimates of the
@@ -71,15 +78,20 @@ pub struct GatherSettings {
     pub bands: usize,
     /// Voxels per tally cell along x, y and z.
     pub cell: [usize; 3],
-    /// Lattice points per voxel side for the optical depth towards a light.
+    /// Lattice points per voxel side for the optical depth towards a light;
+    /// 0: no lattice, a voxel walk towards every light from every point
+    /// (exact, and some 30x slower on the jade preset).
     pub lattice: usize,
+    /// Steps per voxel chord of a view ray: the optical depth towards the
+    /// light is taken linear between steps (1: between the chord's ends).
+    pub chord_steps: usize,
     /// Independent photon batches, for the standard errors (at least 2).
     pub batches: u32,
 }
 
 impl Default for GatherSettings {
     fn default() -> GatherSettings {
-        GatherSettings { texel_samples: 1, bands: 3, cell: [2, 2, 2], lattice: 1, batches: 4 }
+        GatherSettings { texel_samples: 1, bands: 3, cell: [2, 2, 2], lattice: 1, chord_steps: 1, batches: 4 }
     }
 }
 
@@ -96,8 +108,11 @@ impl GatherSettings {
         if self.cell.iter().any(|&c| !(1..=16).contains(&c)) {
             return bad("gather.cell: each must be within 1..=16");
         }
-        if !(1..=4).contains(&self.lattice) {
-            return bad("gather.lattice must be within 1..=4");
+        if self.lattice > 4 {
+            return bad("gather.lattice must be within 0..=4 (0: exact walks)");
+        }
+        if !(1..=16).contains(&self.chord_steps) {
+            return bad("gather.chord_steps must be within 1..=16");
         }
         if !(2..=64).contains(&self.batches) {
             return bad("gather.batches must be within 2..=64");
@@ -115,7 +130,7 @@ pub fn memory_floats(dims: [usize; 3], s: &super::Settings) -> u64 {
     let lanes = 3 * s.light_group as u64;
     let moments = cells * g.batches as u64 * (g.bands * g.bands + g.bands) as u64 * lanes;
     let r = g.lattice as u64;
-    let lattice = dims[0] as u64 * r * dims[1] as u64 * r * (dims[2] as u64 * r + 1) * lanes;
+    let lattice = if r == 0 { 0 } else { dims[0] as u64 * r * dims[1] as u64 * r * (dims[2] as u64 * r + 1) * lanes };
     moments + lattice
 }
 
@@ -184,6 +199,44 @@ impl Cells {
     }
 }
 
+/// The exact optical depth from `o` towards each light of `lights`, per
+/// lane (`lane = c * lights + light`), by voxel walks (cut at `TAU_STOP`).
+fn depths(vol: &BaseVolume, o: DVec3, lights: &[DVec3], out: &mut [f32]) {
+    let gn = lights.len();
+    for (l, w) in lights.iter().enumerate() {
+        let mut t = [0.0f64; 3];
+        walk(vol, o, *w, |idx, t0, t1| {
+            let s = vol.sigma_t[idx];
+            for c in 0..3 {
+                t[c] += s[c] as f64 * (t1 - t0);
+            }
+            t[0].min(t[1]).min(t[2]) < TAU_STOP
+        });
+        for c in 0..3 {
+            out[c * gn + l] = t[c].min(TAU_STOP * 2.0) as f32;
+        }
+    }
+}
+
+/// Where the single scattering takes its optical depths towards the lights.
+enum Depth<'a> {
+    /// Interpolated on a lattice.
+    Lattice(Lattice),
+    /// Walked from every point (`lattice: 0`).
+    Exact { vol: &'a BaseVolume, lights: &'a [DVec3] },
+}
+
+impl Depth<'_> {
+    /// Every lane's optical depth at `p` (unwrapped x, y).
+    #[inline]
+    fn at(&self, p: DVec3, out: &mut [f32]) {
+        match self {
+            Depth::Lattice(l) => l.lookup(p, out),
+            Depth::Exact { vol, lights } => depths(vol, p, lights, out),
+        }
+    }
+}
+
 /// Optical depth towards each light of a group at the lattice points,
 /// `[point][lane]` with `lane = c * lights + light`.
 struct Lattice {
@@ -207,19 +260,7 @@ impl Lattice {
             let j = (p / dims[0]) % dims[1];
             let k = p / (dims[0] * dims[1]);
             let o = DVec3::new(i as f64 * step, j as f64 * step, k as f64 * step);
-            for (l, w) in lights.iter().enumerate() {
-                let mut t = [0.0f64; 3];
-                walk(vol, o, *w, |idx, t0, t1| {
-                    let s = vol.sigma_t[idx];
-                    for c in 0..3 {
-                        t[c] += s[c] as f64 * (t1 - t0);
-                    }
-                    t[0].min(t[1]).min(t[2]) < TAU_STOP
-                });
-                for c in 0..3 {
-                    row[c * gn + l] = t[c].min(TAU_STOP * 2.0) as f32;
-                }
-            }
+            depths(vol, o, lights, row);
         });
         Lattice { dims, lanes, step, tau }
     }
@@ -513,8 +554,8 @@ impl Precompute<'_> {
     }
 
     /// Gathers the radiance leaving every texel towards view `v` for every
-    /// lane: single scattering from `lattice` (a light group) and the
-    /// tallied scattered source `moments`. Returns per texel and lane the
+    /// lane: single scattering with the depths `lattice` (a light group's
+    /// lattice, or exact walks) and the tallied scattered source `moments`. Returns per texel and lane the
     /// value and its standard error, `[texel][lane]`.
     #[allow(clippy::too_many_arguments)]
     fn gather_view(
@@ -522,7 +563,7 @@ impl Precompute<'_> {
         v: usize,
         cells: &Cells,
         moments: &[f32],
-        lattice: Option<&Lattice>,
+        lattice: Option<&Depth>,
         lights: &[DVec3],
         lanes: usize,
         sband: &mut Vec<f32>,
@@ -569,6 +610,7 @@ impl Precompute<'_> {
         // on the face between two columns).
         let per_voxel = |w: f64| ((w / vol.voxel_size - 1e-9).ceil() as usize).max(1);
         let (nsx, nsy) = (gs.texel_samples * per_voxel(cw), gs.texel_samples * per_voxel(ch));
+        let steps = gs.chord_steps;
         let t_band = t_start.elapsed().as_secs_f64();
         let sband = &sband[..];
         let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..ty)
@@ -595,7 +637,8 @@ impl Precompute<'_> {
                             let d = -wv;
                             let mut tv = [1.0f64; 3];
                             let mut have0 = false;
-                            walk(vol, o, d, |idx, t0, t1| {
+                            // One voxel chord of the view ray in `steps` pieces.
+                            let mut piece = |idx: usize, t0: f64, t1: f64| -> bool {
                                 let st = vol.sigma_t[idx];
                                 if st[0] == 0.0 && st[1] == 0.0 && st[2] == 0.0 {
                                     have0 = false;
@@ -636,12 +679,12 @@ impl Precompute<'_> {
                                 // Single scattering from the lattice.
                                 if let Some(lat) = lattice {
                                     if !have0 {
-                                        lat.lookup(o + d * t0, &mut tau0);
+                                        lat.at(o + d * t0, &mut tau0);
                                         for (t, x) in tr0.iter_mut().zip(&tau0) {
                                             *t = exp_neg(*x);
                                         }
                                     }
-                                    lat.lookup(o + d * t1, &mut tau1);
+                                    lat.at(o + d * t1, &mut tau1);
                                     for (t, x) in tr1.iter_mut().zip(&tau1) {
                                         *t = exp_neg(*x);
                                     }
@@ -681,6 +724,12 @@ impl Precompute<'_> {
                                     tv[c] *= esig[c];
                                 }
                                 tv[0].max(tv[1]).max(tv[2]) > T_STOP
+                            };
+                            walk(vol, o, d, |idx, t0, t1| {
+                                let n = steps as f64;
+                                (0..steps).all(|k| {
+                                    piece(idx, t0 + (t1 - t0) * k as f64 / n, t0 + (t1 - t0) * (k + 1) as f64 / n)
+                                })
                             });
                         }
                     }
@@ -757,7 +806,10 @@ impl Precompute<'_> {
         let t0 = std::time::Instant::now();
         let (moments, down, events) = self.tally_sources(&cells, &sources, tick, cancel)?;
         let t1 = std::time::Instant::now();
-        let lattice = Lattice::new(self.vol, &lights, self.settings.gather.lattice);
+        let lattice = match self.settings.gather.lattice {
+            0 => Depth::Exact { vol: self.vol, lights: &lights },
+            r => Depth::Lattice(Lattice::new(self.vol, &lights, r)),
+        };
         let t2 = std::time::Instant::now();
         let nt = self.texel_count();
         let nv = self.views.count();
