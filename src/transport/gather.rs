@@ -554,16 +554,17 @@ impl Precompute<'_> {
     }
 
     /// Gathers the radiance leaving every texel towards view `v` for every
-    /// lane: single scattering with the depths `lattice` (a light group's
-    /// lattice, or exact walks) and the tallied scattered source `moments`. Returns per texel and lane the
-    /// value and its standard error, `[texel][lane]`.
+    /// lane: single scattering with the depths `depth` (a light group's
+    /// lattice, or exact walks) and the tallied scattered source `moments`.
+    /// Returns per texel and lane the value and its standard error,
+    /// `[texel][lane]`.
     #[allow(clippy::too_many_arguments)]
     fn gather_view(
         &self,
         v: usize,
         cells: &Cells,
         moments: &[f32],
-        lattice: Option<&Depth>,
+        depth: Option<&Depth>,
         lights: &[DVec3],
         lanes: usize,
         sband: &mut Vec<f32>,
@@ -676,8 +677,8 @@ impl Precompute<'_> {
                                         wq[l * 3 + c] += wms[c] * gpow[l];
                                     }
                                 }
-                                // Single scattering from the lattice.
-                                if let Some(lat) = lattice {
+                                // Single scattering with the depths towards the lights.
+                                if let Some(lat) = depth {
                                     if !have0 {
                                         lat.at(o + d * t0, &mut tau0);
                                         for (t, x) in tr0.iter_mut().zip(&tau0) {
@@ -806,7 +807,7 @@ impl Precompute<'_> {
         let t0 = std::time::Instant::now();
         let (moments, down, events) = self.tally_sources(&cells, &sources, tick, cancel)?;
         let t1 = std::time::Instant::now();
-        let lattice = match self.settings.gather.lattice {
+        let depth = match self.settings.gather.lattice {
             0 => Depth::Exact { vol: self.vol, lights: &lights },
             r => Depth::Lattice(Lattice::new(self.vol, &lights, r)),
         };
@@ -820,7 +821,7 @@ impl Precompute<'_> {
             if cancel.load(Ordering::Relaxed) {
                 return Err(TransportError::Cancelled);
             }
-            let (val, se) = self.gather_view(v, &cells, &moments, Some(&lattice), &lights, lanes, &mut sband);
+            let (val, se) = self.gather_view(v, &cells, &moments, Some(&depth), &lights, lanes, &mut sband);
             for t in 0..nt {
                 for c in 0..3 {
                     for j in 0..gn {
