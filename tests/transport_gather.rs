@@ -167,19 +167,23 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
         "default: bias {bc:.4} (diff {ec:.4}, own se {ac:.4}, photon se {pc:.4}); refined: bias {bf:.4} (diff {ef:.4}, own se {af:.4})"
     );
     let fc = rel_rms(&coarse.f_core, &photon.f_core);
-    // Measured: 0.054 at the defaults, 0.018 refined (exact depths, four
+    // Measured: 0.066 at the defaults, 0.018 refined (exact depths, four
     // steps a chord, 4 x 4 rays a voxel, one-voxel cells, 4 bands; f_core
-    // 0.076 and 0.039); allowances of about 1.5x. The bias must fall as the
-    // discretisation is refined, which is what makes the estimator converge.
+    // 0.080 and 0.040). (The defaults gave 0.054 while the cells averaged
+    // their empty voxels in: that error, low, partly cancelled the
+    // lattice's, high.) The bounds are those set at 0.054. The bias must
+    // fall as the discretisation is refined, which is what makes the
+    // estimator converge.
     assert!(bc < 0.08, "default-setting bias {bc}");
     assert!(bf < 0.027 && bf < 0.5 * bc, "refined bias {bf} against {bc}");
     let fcf = rel_rms(&fine.f_core, &photon.f_core);
     assert!(fc < 0.11 && fcf < 0.06 && fcf < 0.7 * fc, "f_core {fc} refined {fcf}");
     // The tables' spatial means, which set a frame's brightness: weighted by
     // their size (as the relative RMS is), and the worst pair. Measured
-    // 0.048 and 24 % (the most grazing light and view, whose values are
+    // 0.061 and 26 % (the most grazing light and view, whose values are
     // small) on this deliberately hard volume (0.3 to 0.8 optical depths
-    // per voxel, steps of two voxels); allowances of about 1.4x.
+    // per voxel, steps of two voxels); the bounds are those set at 0.048
+    // and 24 % (above).
     let h = Hemisphere::new(4);
     let (mut num, mut den, mut worst) = (0.0, 0.0, 0.0f64);
     for l in 0..h.count() {

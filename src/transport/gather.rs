@@ -31,7 +31,9 @@
 //!   (exact free flights in the piecewise-constant medium, Russian roulette)
 //!   tally, after their first scattering, track-length estimates of the
 //!   real-SH moments (`bands` bands) of the radiance into cells of `cell`
-//!   voxels. The scattered source towards `w_v` is
+//!   voxels, over the cell's scattering voxels only (the empty voxels of a
+//!   cell that the surface cuts through would dilute it with radiance that
+//!   nothing there scatters). The scattered source towards `w_v` is
 //!   `sigma_s sum_l g^l sum_m L_lm Y_lm(w_v)` (Funk-Hecke with the
 //!   Henyey-Greenstein factors `g^l`, PHYSICS.md), with `sigma_s` and `g` of
 //!   the voxel itself (the cell averages radiance, which is smooth, not the
@@ -174,8 +176,9 @@ fn exp_neg(t: f32) -> f32 {
 struct Cells {
     of_voxel: Vec<u32>,
     count: usize,
-    /// Volume of each cell, mm^3.
-    volume: Vec<f64>,
+    /// Each cell's volume of scattering voxels (`sigma_s > 0`), per channel
+    /// (`[cell][c]`, mm^3): what a cell's tallies are normalised by.
+    matter: Vec<[f64; 3]>,
 }
 
 impl Cells {
@@ -184,18 +187,23 @@ impl Cells {
         let n = [nx.div_ceil(cell[0]), ny.div_ceil(cell[1]), nz.div_ceil(cell[2])];
         let count = n[0] * n[1] * n[2];
         let mut of_voxel = vec![0u32; nx * ny * nz];
-        let mut volume = vec![0.0; count];
+        let mut matter = vec![[0.0; 3]; count];
         let v3 = vol.voxel_size.powi(3);
         for k in 0..nz {
             for j in 0..ny {
                 for i in 0..nx {
                     let q = ((k / cell[2]) * n[1] + j / cell[1]) * n[0] + i / cell[0];
                     of_voxel[(k * ny + j) * nx + i] = q as u32;
-                    volume[q] += v3;
+                    let idx = (k * ny + j) * nx + i;
+                    for c in 0..3 {
+                        if vol.sigma_t[idx][c] * vol.albedo[idx][c] > 0.0 {
+                            matter[q][c] += v3;
+                        }
+                    }
                 }
             }
         }
-        Cells { of_voxel, count, volume }
+        Cells { of_voxel, count, matter }
     }
 }
 
@@ -319,8 +327,9 @@ enum Source {
     Below,
 }
 
-/// One batch of photons of one source: radiance moments per cell
-/// (`[cell][lm][c]`, in units of the photon weight times mm) and the flux
+/// One batch of photons of one source: radiance moments per cell, from the
+/// tracks in its scattering voxels (`[cell][lm][c]`, in units of the photon
+/// weight times mm) and the flux
 /// crossing the bottom plane per texel (`[texel][c]`, photon weights).
 struct Batch {
     moments: Vec<f32>,
@@ -411,12 +420,19 @@ impl Precompute<'_> {
                     crate::sh::eval(s.gather.bands, d, &mut y).expect("bands within 1..=4");
                 }
                 let fl = flight(vol, p, d, e, &mut rng, |idx, len| {
+                    // Track length in scattering voxels only: a cell the
+                    // surface cuts through does not average in the radiance
+                    // of its empty voxels, where nothing scatters it.
                     if record {
+                        let (st, al) = (vol.sigma_t[idx], vol.albedo[idx]);
                         let base = cells.of_voxel[idx] as usize * nb * 3;
                         let row = &mut moments[base..base + nb * 3];
-                        for (lm, yl) in y[..nb].iter().enumerate() {
-                            for &c in chans {
-                                row[lm * 3 + c] += (w[c] * len * yl) as f32;
+                        for &c in chans {
+                            if st[c] * al[c] > 0.0 {
+                                let k = w[c] * len;
+                                for (lm, yl) in y[..nb].iter().enumerate() {
+                                    row[lm * 3 + c] += (k * yl) as f32;
+                                }
                             }
                         }
                     }
@@ -466,8 +482,9 @@ impl Precompute<'_> {
 
     /// Tallies every source's photons: returns the moments of all sources
     /// side by side, `[cell][batch][lm][lane]` (`lane = c * sources +
-    /// source`), in radiance units (scaled by each photon's flux and the
-    /// cell volume), and the bottom-plane values per source and batch,
+    /// source`), in radiance units (scaled by each photon's flux over the
+    /// cell's volume of scattering voxels: the mean radiance where the cell
+    /// scatters), and the bottom-plane values per source and batch,
     /// `[source][batch][texel][c]`, as `f_irra` or `f_back` per unit source.
     fn tally_sources(
         &self,
@@ -529,9 +546,10 @@ impl Precompute<'_> {
                     Source::Below => std::f64::consts::PI * area / n,
                 };
                 for q in 0..cells.count {
-                    let scale = flux / cells.volume[q];
                     for lm in 0..nb {
                         for c in 0..3 {
+                            let sv = cells.matter[q][c];
+                            let scale = if sv > 0.0 { flux / sv } else { 0.0 };
                             let dst = ((q * batches as usize + b as usize) * nb + lm) * lanes + c * gn + j;
                             moments[dst] = (batch.moments[(q * nb + lm) * 3 + c] as f64 * scale) as f32;
                         }
