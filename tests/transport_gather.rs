@@ -35,6 +35,36 @@ fn rel_se(x: &[f32], se: &[f32]) -> f64 {
     rel_rms(&se.iter().zip(x).map(|(s, x)| x + s).collect::<Vec<_>>(), x)
 }
 
+/// `f_shell`'s bias against the photon run `photon`: the relative RMS
+/// difference with both runs' reported noise removed in quadrature, then
+/// the difference and the two noises.
+fn bias(t: &Tables, photon: &Tables) -> (f64, f64, f64, f64) {
+    let e = rel_rms(&t.f_shell, &photon.f_shell);
+    let (a, b) = (rel_se(&t.f_shell, &t.f_shell_se), rel_se(&photon.f_shell, &photon.f_shell_se));
+    ((e * e - a * a - b * b).max(0.0).sqrt(), e, a, b)
+}
+
+/// The tables' spatial means over the tile per (light, view, channel)
+/// against `reference`'s: their relative RMS weighted by size (as the
+/// relative RMS of entries is), and the worst relative difference.
+fn tile_means(t: &Tables, reference: &Tables) -> (f64, f64) {
+    let h = Hemisphere::new(t.settings.light_n);
+    let n = t.settings.texels[0] * t.settings.texels[1];
+    let (mut num, mut den, mut worst) = (0.0, 0.0, 0.0f64);
+    for l in 0..h.count() {
+        for v in 0..t.settings.view_n * t.settings.view_n {
+            for c in 0..3 {
+                let mean = |t: &Tables| (0..n).map(|x| t.f_shell[t.shell_index(l, v, x, c)] as f64).sum::<f64>();
+                let (a, b) = (mean(t), mean(reference));
+                num += (a - b).powi(2);
+                den += b * b;
+                worst = worst.max((a / b - 1.0).abs());
+            }
+        }
+    }
+    ((num / den).sqrt(), worst)
+}
+
 #[test]
 fn the_gather_estimator_is_opt_in_and_old_files_read_as_photon() {
     // Until its bias is below its noise on every preset, the default stays
@@ -133,7 +163,7 @@ fn meso() -> BaseVolume {
 
 #[test]
 fn agrees_with_the_photon_estimator_within_its_discretisation() {
-    // Per entry (4 x 4 texels, 3 x 3 views and lights, three channels), the
+    // Per entry (4 x 4 texels, 4 x 4 views and lights, three channels), the
     // gather against the unbiased photon estimator: the RMS difference with
     // both standard errors removed in quadrature is the gather's bias.
     let vol = meso();
@@ -141,11 +171,7 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
     let base = Settings { texels: [4, 4], ..small(4, 4, 20_000) };
     let photon =
         run(&vol, Settings { estimator: Estimator::Photon, batches: 16, photons: 60_000, seed: 3, ..base.clone() });
-    let bias = |t: &Tables| {
-        let e = rel_rms(&t.f_shell, &photon.f_shell);
-        let (a, b) = (rel_se(&t.f_shell, &t.f_shell_se), rel_se(&photon.f_shell, &photon.f_shell_se));
-        ((e * e - a * a - b * b).max(0.0).sqrt(), e, a, b)
-    };
+    let bias = |t: &Tables| bias(t, &photon);
     let coarse = run(&vol, base.clone());
     let fine = run(
         &vol,
@@ -184,20 +210,7 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
     // small) on this deliberately hard volume (0.3 to 0.8 optical depths
     // per voxel, steps of two voxels); the bounds are those set at 0.048
     // and 24 % (above).
-    let h = Hemisphere::new(4);
-    let (mut num, mut den, mut worst) = (0.0, 0.0, 0.0f64);
-    for l in 0..h.count() {
-        for v in 0..h.count() {
-            for c in 0..3 {
-                let mean = |t: &Tables| (0..16).map(|x| t.f_shell[t.shell_index(l, v, x, c)] as f64).sum::<f64>();
-                let (a, b) = (mean(&coarse), mean(&photon));
-                num += (a - b).powi(2);
-                den += b * b;
-                worst = worst.max((a / b - 1.0).abs());
-            }
-        }
-    }
-    let means = (num / den).sqrt();
+    let (means, worst) = tile_means(&coarse, &photon);
     eprintln!("tile means: weighted relative RMS {means:.4}, worst {worst:.4}");
     assert!(means < 0.07 && worst < 0.35, "tile means {means}, worst {worst}");
 }
@@ -234,6 +247,64 @@ fn single_scattering_converges_to_the_photon_estimator_with_exact_depths() {
     assert!(four_steps < 3.0 * pse, "exact depths, 4 steps: {four_steps} against se {pse}");
     assert!(one_step > 3.0 * four_steps, "steps a chord: {one_step} against {four_steps}");
     assert!(lattice > 1.5 * one_step && lattice > 10.0 * pse, "lattice {lattice} against exact {one_step}");
+}
+
+/// The bias tables of BENCHMARKS.md ("Where the single scattering's bias
+/// comes from"), on the hard volume against the photon estimator; each
+/// ordering the text draws from them is asserted. About three minutes:
+/// `cargo test --release --test transport_gather -- --ignored --nocapture bias_tables`.
+#[test]
+#[ignore = "about three minutes; run for BENCHMARKS.md"]
+fn bias_tables() {
+    let vol = meso();
+    let row = |name: &str, photon: &Tables, base: &Settings, g: GatherSettings| {
+        let t0 = std::time::Instant::now();
+        let t = run(&vol, Settings { gather: g, ..base.clone() });
+        let secs = t0.elapsed().as_secs_f64();
+        let (b, e, a, p) = bias(&t, photon);
+        let (means, worst) = tile_means(&t, photon);
+        let core = rel_rms(&t.f_core, &photon.f_core);
+        eprintln!(
+            "{name}: rel RMS {e:.4} (own se {a:.4}, photon se {p:.4}, bias {b:.4}); tile means {means:.4}, \
+             worst {worst:.3}; f_core {core:.4}; gather {secs:.1} s"
+        );
+        b
+    };
+    let g = GatherSettings::default();
+    let exact = GatherSettings { lattice: 0, texel_samples: 4, chord_steps: 4, ..g.clone() };
+    // Single scattering alone.
+    let ss = Settings { texels: [4, 4], max_order: 1, ..small(4, 4, 20_000) };
+    let photon =
+        run(&vol, Settings { estimator: Estimator::Photon, batches: 16, photons: 60_000, seed: 3, ..ss.clone() });
+    let l1 = row("single, lattice 1", &photon, &ss, g.clone());
+    let l1f =
+        row("single, lattice 1, 4 x 4 rays, 4 steps", &photon, &ss, GatherSettings { lattice: 1, ..exact.clone() });
+    let l3f =
+        row("single, lattice 3, 4 x 4 rays, 4 steps", &photon, &ss, GatherSettings { lattice: 3, ..exact.clone() });
+    let e1 = row("single, exact, 4 x 4 rays, 1 step", &photon, &ss, GatherSettings { chord_steps: 1, ..exact.clone() });
+    let e2 = row(
+        "single, exact, 2 x 2 rays, 2 steps",
+        &photon,
+        &ss,
+        GatherSettings { texel_samples: 2, chord_steps: 2, ..exact.clone() },
+    );
+    let e4 = row("single, exact, 4 x 4 rays, 4 steps", &photon, &ss, exact.clone());
+    assert!(l3f < 0.5 * l1f && l1f < l1, "the lattice's refinement: {l1} {l1f} {l3f}");
+    assert!(e4 < e2 && e2 < e1 && e1 < l1, "exact depths' refinement: {e1} {e2} {e4}");
+    // All orders, the gather with as many photons as the photon run.
+    let all = Settings { texels: [4, 4], photons: 60_000, ..small(4, 4, 20_000) };
+    let photon = run(&vol, Settings { estimator: Estimator::Photon, batches: 16, seed: 3, ..all.clone() });
+    let d = row("all, defaults", &photon, &all, g.clone());
+    let c222 = row("all, exact", &photon, &all, exact.clone());
+    let b4 = row("all, exact, 4 bands", &photon, &all, GatherSettings { bands: 4, ..exact.clone() });
+    let c221 = row("all, exact, cells 2 x 2 x 1", &photon, &all, GatherSettings { cell: [2, 2, 1], ..exact.clone() });
+    let c111 = row("all, exact, cells 1 x 1 x 1", &photon, &all, GatherSettings { cell: [1, 1, 1], ..exact.clone() });
+    // The cells carry the multiple scattering's bias, the bands do not;
+    // a cell one voxel tall is as good as a one-voxel cell.
+    assert!(c222 < d, "exact depths at all orders: {c222} against {d}");
+    assert!((b4 - c222).abs() < 0.1 * c222, "bands: {b4} against {c222}");
+    assert!(c221 < 0.6 * c222 && c111 < 0.6 * c222, "cells: {c221} {c111} against {c222}");
+    assert!((c221 - c111).abs() < 0.2 * c111, "cells 2 x 2 x 1 {c221} against 1 x 1 x 1 {c111}");
 }
 
 #[test]
