@@ -182,7 +182,7 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
                 cell: [1, 1, 1],
                 lattice: 0,
                 chord_steps: 4,
-                batches: 4,
+                ..GatherSettings::default()
             },
             ..base.clone()
         },
@@ -193,26 +193,65 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
         "default: bias {bc:.4} (diff {ec:.4}, own se {ac:.4}, photon se {pc:.4}); refined: bias {bf:.4} (diff {ef:.4}, own se {af:.4})"
     );
     let fc = rel_rms(&coarse.f_core, &photon.f_core);
-    // Measured: 0.066 at the defaults, 0.018 refined (exact depths, four
+    // Measured: 0.079 at the defaults, 0.018 refined (exact depths, four
     // steps a chord, 4 x 4 rays a voxel, one-voxel cells, 4 bands; f_core
-    // 0.080 and 0.040). (The defaults gave 0.054 while the cells averaged
-    // their empty voxels in: that error, low, partly cancelled the
-    // lattice's, high.) The bounds are those set at 0.054. The bias must
-    // fall as the discretisation is refined, which is what makes the
-    // estimator converge.
-    assert!(bc < 0.08, "default-setting bias {bc}");
+    // 0.080 and 0.040). The defaults' shared photons start from the
+    // first-scattered source with the lattice's depths, as the single
+    // scattering does, so the lattice's smearing of shadow edges enters the
+    // multiple scattering too: photons traced per light give 0.066 (below).
+    // Exact depths remove both. The bias must fall as the discretisation is
+    // refined, which is what makes the estimator converge.
+    assert!(bc < 0.09, "default-setting bias {bc}");
     assert!(bf < 0.027 && bf < 0.5 * bc, "refined bias {bf} against {bc}");
     let fcf = rel_rms(&fine.f_core, &photon.f_core);
     assert!(fc < 0.11 && fcf < 0.06 && fcf < 0.7 * fc, "f_core {fc} refined {fcf}");
     // The tables' spatial means, which set a frame's brightness: weighted by
     // their size (as the relative RMS is), and the worst pair. Measured
-    // 0.061 and 26 % (the most grazing light and view, whose values are
+    // 0.075 and 25 % (the most grazing light and view, whose values are
     // small) on this deliberately hard volume (0.3 to 0.8 optical depths
-    // per voxel, steps of two voxels); the bounds are those set at 0.048
-    // and 24 % (above).
+    // per voxel, steps of two voxels); 0.061 and 26 % per light.
     let (means, worst) = tile_means(&coarse, &photon);
     eprintln!("tile means: weighted relative RMS {means:.4}, worst {worst:.4}");
-    assert!(means < 0.07 && worst < 0.35, "tile means {means}, worst {worst}");
+    assert!(means < 0.085 && worst < 0.35, "tile means {means}, worst {worst}");
+    // Photons per light (`shared: false`) start from the exact first
+    // collision: measured 0.066, tile means 0.061 (the bounds were set at
+    // 0.054 and 0.048, before the cells counted their scattering voxels
+    // only).
+    let per_light =
+        run(&vol, Settings { gather: GatherSettings { shared: false, ..GatherSettings::default() }, ..base });
+    let (bp, ..) = bias(&per_light);
+    let (mp, wp) = tile_means(&per_light, &photon);
+    eprintln!("per light: bias {bp:.4}, tile means {mp:.4}, worst {wp:.4}");
+    assert!(bp < 0.08 && mp < 0.07 && wp < 0.35, "per-light bias {bp}, tile means {mp}, worst {wp}");
+}
+
+#[test]
+fn shared_photons_agree_with_photons_per_light_and_carry_less_noise() {
+    // With exact depths both tallies estimate the same multiple scattering
+    // without bias: their difference is their noise, which the reported
+    // standard errors must account for (the squared relative RMS
+    // difference against the sum of the squared reported errors; with
+    // 4 x 4 x 16 x 3 entries that ratio is within a few per cent of 1 if
+    // the errors are right). Sharing a group's photons over its 16 lights
+    // must pay: less noise from the same number of paths.
+    let vol = meso();
+    let base = Settings { texels: [4, 4], ..small(4, 4, 4_000) };
+    let exact = GatherSettings { lattice: 0, ..GatherSettings::default() };
+    let shared = run(&vol, Settings { gather: exact.clone(), ..base.clone() });
+    let per_light = run(&vol, Settings { gather: GatherSettings { shared: false, ..exact }, seed: 9, ..base });
+    let e = rel_rms(&shared.f_shell, &per_light.f_shell);
+    let (a, b) = (rel_se(&shared.f_shell, &shared.f_shell_se), rel_se(&per_light.f_shell, &per_light.f_shell_se));
+    let ratio = e * e / (a * a + b * b);
+    eprintln!("difference {e:.4}, shared se {a:.4}, per-light se {b:.4}, ratio {ratio:.3}");
+    assert!((0.75..1.3).contains(&ratio), "difference {e} against errors {a} and {b}: ratio {ratio}");
+    // Measured 0.0053 against 0.0150 (8x less variance).
+    assert!(a < 0.5 * b, "shared se {a} against per-light {b}");
+    // The same for the bottom plane's flux.
+    let e = rel_rms(&shared.f_irra, &per_light.f_irra);
+    let (a, b) = (rel_se(&shared.f_irra, &shared.f_irra_se), rel_se(&per_light.f_irra, &per_light.f_irra_se));
+    let ratio = e * e / (a * a + b * b);
+    eprintln!("f_irra: difference {e:.4}, shared se {a:.4}, per-light se {b:.4}, ratio {ratio:.3}");
+    assert!((0.75..1.3).contains(&ratio), "f_irra difference {e} against errors {a} and {b}: ratio {ratio}");
 }
 
 #[test]

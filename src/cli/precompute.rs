@@ -109,6 +109,10 @@ pub struct GatherArgs {
     /// Gather estimator: independent photon batches (standard errors).
     #[arg(long, default_value_t = GatherSettings::default().batches)]
     pub gather_batches: u32,
+    /// Gather estimator: trace each light's photons on their own instead of
+    /// sharing a light group's photons over all its lights.
+    #[arg(long)]
+    pub per_light_photons: bool,
 }
 
 impl GatherArgs {
@@ -125,6 +129,7 @@ impl GatherArgs {
             lattice: self.lattice,
             chord_steps: self.chord_steps,
             batches: self.gather_batches,
+            shared: !self.per_light_photons,
         })
     }
 }

@@ -27,12 +27,11 @@
 //!   with `chord_steps` and `texel_samples` the single scattering converges
 //!   to the exact value (BENCHMARKS.md measures it against the photon
 //!   estimator).
-//! - **Multiple scattering from angular moments.** Photons from the light
-//!   (exact free flights in the piecewise-constant medium, Russian roulette)
-//!   tally, after their first scattering, track-length estimates of the
-//!   real-SH moments (`bands` bands) of the radiance into cells of `cell`
-//!   voxels, over the cell's scattering voxels only (the empty voxels of a
-//!   cell that the surface cuts through would dilute it with radiance that
+//! - **Multiple scattering from angular moments.** Photon paths tally,
+//!   after their first scattering, track-length estimates of the real-SH
+//!   moments (`bands` bands) of the radiance into cells of `cell` voxels,
+//!   over the cell's scattering voxels only (the empty voxels of a cell
+//!   that the surface cuts through would dilute it with radiance that
 //!   nothing there scatters). The scattered source towards `w_v` is
 //!   `sigma_s sum_l g^l sum_m L_lm Y_lm(w_v)` (Funk-Hecke with the
 //!   Henyey-Greenstein factors `g^l`, PHYSICS.md), with `sigma_s` and `g` of
@@ -41,6 +40,19 @@
 //!   transmittance. Band truncation errs by about `g^bands` of the
 //!   scattered source; the cell average errs by the radiance's curvature
 //!   over a cell; both shrink with their parameter.
+//! - **Shared photons** (`shared`, the default). A light group's paths are
+//!   shared by all its lights: each starts at a first scattering drawn from
+//!   the group's summed first-scattered source (per voxel, stratified over
+//!   the batch), and light `j` weighs it by its own source over the
+//!   sampling density, `sigma_t T_j(x) hg(-w_j . d) / q(x, d)`, with `T_j`
+//!   from the same depths as the single scattering (the lattice, or exact
+//!   walks with `lattice: 0`). Every path scatters (none is spent crossing
+//!   the shell unscattered) and serves every light: on the jade preset a
+//!   given noise takes about 1/16 of the tally time of photons per light
+//!   (BENCHMARKS.md). A chunk of paths' cell tallies is added to all
+//!   lanes at once, per cell, as one matrix product. With `shared: false`
+//!   each light traces its own photons from the reference plane (exact
+//!   free flights), and its first collision is exact whatever the lattice.
 //! - **The core pass** is the same gather of the moments tallied by photons
 //!   of the diffuse source below (every flight, the first included: the
 //!   unscattered radiance from below is smooth in angle), plus the
@@ -89,11 +101,23 @@ pub struct GatherSettings {
     pub chord_steps: usize,
     /// Independent photon batches, for the standard errors (at least 2).
     pub batches: u32,
+    /// Photons of a light group shared by all its lights (multiple
+    /// importance sampling on the first collision), rather than traced per
+    /// light.
+    pub shared: bool,
 }
 
 impl Default for GatherSettings {
     fn default() -> GatherSettings {
-        GatherSettings { texel_samples: 1, bands: 3, cell: [2, 2, 2], lattice: 1, chord_steps: 1, batches: 4 }
+        GatherSettings {
+            texel_samples: 1,
+            bands: 3,
+            cell: [2, 2, 2],
+            lattice: 1,
+            chord_steps: 1,
+            batches: 4,
+            shared: true,
+        }
     }
 }
 
@@ -124,8 +148,9 @@ impl GatherSettings {
 }
 
 /// The f32 values a light group's unit holds at once: the tallied moments
-/// (`cells x batches x bands^2 x lanes`, and their per-view band sums) and
-/// the lattice (`points x lanes`).
+/// (`cells x batches x bands^2 x lanes`, and their per-view band sums), the
+/// lattice (`points x lanes`) and, with shared photons, the private tallies
+/// of a batch's pieces.
 pub fn memory_floats(dims: [usize; 3], s: &super::Settings) -> u64 {
     let g = &s.gather;
     let cells = (dims[0].div_ceil(g.cell[0]) * dims[1].div_ceil(g.cell[1]) * dims[2].div_ceil(g.cell[2])) as u64;
@@ -133,7 +158,9 @@ pub fn memory_floats(dims: [usize; 3], s: &super::Settings) -> u64 {
     let moments = cells * g.batches as u64 * (g.bands * g.bands + g.bands) as u64 * lanes;
     let r = g.lattice as u64;
     let lattice = if r == 0 { 0 } else { dims[0] as u64 * r * dims[1] as u64 * r * (dims[2] as u64 * r + 1) * lanes };
-    moments + lattice
+    // Shared photons: each piece of a batch tallies all lanes privately.
+    let pieces = if g.shared { SHARED_PIECES * cells * (g.bands * g.bands) as u64 * lanes } else { 0 };
+    moments + lattice + pieces
 }
 
 /// Optical depth beyond which a walk towards a light stops (transmittance
@@ -143,6 +170,10 @@ const TAU_STOP: f64 = 30.0;
 /// lies beyond adds at most this fraction of a value's own scale (1e-4 of a
 /// homogeneous slab's), and grazing rays would otherwise walk twice as far.
 const T_STOP: f64 = 1e-4;
+/// Pieces a batch of shared photons is cut into for the threads.
+const SHARED_PIECES: u64 = 4;
+/// Shared photon paths whose cells are added to the tallies at once.
+const SHARED_CHUNK: usize = 8192;
 /// Russian roulette below this path weight.
 const RR_THRESHOLD: f64 = 0.1;
 /// A flight wrapping this far through empty voxels (nearly horizontal in an
@@ -316,6 +347,66 @@ impl Lattice {
     }
 }
 
+/// Where a light group's shared photons start: the first-scattered source
+/// of all its lights together, per voxel, from the optical depths at the
+/// voxel centres (`tally_group_batch` says how it is used; any positive
+/// density over the scattering voxels keeps the estimate unbiased, this one
+/// makes the weights nearly even).
+struct Emission {
+    /// The scattering voxels (of the channel set's hero channel).
+    voxels: Vec<u32>,
+    /// Cumulative `P(v) = sigma_t V_v weight(v)` over `voxels`.
+    cdf: Vec<f64>,
+    /// `Z = sum_v P(v)`.
+    total: f64,
+    /// `weight(v) = max_c alpha_c sum_i T_i(v)`.
+    weight: Vec<f32>,
+    /// `pi_i(v) = T_i(v) / sum_k T_k(v)`, `[voxel][light]`.
+    pi: Vec<f32>,
+}
+
+impl Emission {
+    fn new(vol: &BaseVolume, depth: &Depth, gn: usize, chans: &[usize]) -> Emission {
+        let e = chans[0];
+        let h = vol.voxel_size;
+        let [nx, ny, _] = vol.dims;
+        let voxels: Vec<u32> = (0..vol.sigma_t.len())
+            .filter(|&i| vol.sigma_t[i][e] > 0.0 && chans.iter().any(|&c| vol.albedo[i][c] > 0.0))
+            .map(|i| i as u32)
+            .collect();
+        let rows: Vec<(f32, Vec<f32>)> = voxels
+            .par_iter()
+            .map_init(
+                || vec![0.0f32; 3 * gn],
+                |tau, &vox| {
+                    let vox = vox as usize;
+                    let (i, j, k) = (vox % nx, (vox / nx) % ny, vox / (nx * ny));
+                    let c = DVec3::new((i as f64 + 0.5) * h, (j as f64 + 0.5) * h, (k as f64 + 0.5) * h);
+                    depth.at(c, tau);
+                    let t: Vec<f32> = tau[e * gn..(e + 1) * gn].iter().map(|x| exp_neg(*x)).collect();
+                    let sum: f32 = t.iter().sum();
+                    let amax = chans.iter().map(|&c| vol.albedo[vox][c]).fold(0.0f32, f32::max);
+                    (amax * sum, t.iter().map(|x| x / sum).collect())
+                },
+            )
+            .collect();
+        let v3 = h * h * h;
+        let mut cdf = Vec::with_capacity(voxels.len());
+        let mut total = 0.0;
+        for (vox, (w, _)) in voxels.iter().zip(&rows) {
+            total += vol.sigma_t[*vox as usize][e] as f64 * v3 * *w as f64;
+            cdf.push(total);
+        }
+        let weight = rows.iter().map(|r| r.0).collect();
+        let pi = rows.into_iter().flat_map(|r| r.1).collect();
+        Emission { voxels, cdf, total, weight, pi }
+    }
+}
+
+/// What a tally pass returns: the moments `[cell][batch][lm][lane]`, the
+/// bottom-plane values `[source][batch][texel][c]` and the events traced.
+type Tallied = (Vec<f32>, Vec<Vec<f64>>, u64);
+
 /// A photon source of the tallies.
 #[derive(Clone, Copy)]
 enum Source {
@@ -480,6 +571,360 @@ impl Precompute<'_> {
         Batch { moments, down, events }
     }
 
+    /// Traces paths `lo..hi` (of `n` in the batch starting at path `first`)
+    /// of a light group's shared photons into one batch (`moments` as
+    /// `[cell][lm][lane]`, `down` as `[texel][lane]`, `lane = c * lights +
+    /// light`), in units of the path weight times mm.
+    ///
+    /// Each path starts at a first scattering drawn from the group's
+    /// [`Emission`]: a voxel `v` by systematic sampling of `P(v)` over the
+    /// batch (stratified), a point `x` uniform in it, a light `i` with
+    /// probability `pi_i(v)` and a direction `d` from the phase function
+    /// about `-w_i`, so the start has the density
+    /// `q(x, d) = P(v) / (Z V_v) sum_i pi_i(v) hg(-w_i . d)`. Light `j`'s
+    /// first-scattered source is `sigma_t alpha T_j(x) hg(-w_j . d)` per
+    /// unit irradiance `E_perp`, with `T_j` from the same depths as the
+    /// single scattering (`depth`), so the path carries
+    /// `sigma_t T_j(x) hg_j(d) / q(x, d)` for light `j` (the albedo in the
+    /// channel weights), and everything after `x` is shared by all lights up
+    /// to that factor. Unbiased for that source whatever `P` and `pi`.
+    #[allow(clippy::too_many_arguments)]
+    fn tally_group_batch(
+        &self,
+        cells: &Cells,
+        em: &Emission,
+        depth: &Depth,
+        lights: &[DVec3],
+        stream: u64,
+        (first, n): (u64, u64),
+        (lo, hi): (u64, u64),
+        chans: &[usize],
+        out: &mut Batch,
+    ) {
+        let vol = self.vol;
+        let s = &self.settings;
+        let nb = s.gather.bands * s.gather.bands;
+        let gn = lights.len();
+        let lanes = 3 * gn;
+        let Batch { moments, down, events } = out;
+        if em.voxels.is_empty() {
+            // Nothing scatters: no multiple scattering to tally.
+            return;
+        }
+        let tile = vol.tile_size();
+        let h = vol.voxel_size;
+        let [nx, ny, _] = vol.dims;
+        let max_order = s.max_order;
+        let e = chans[0];
+        let mut y = [0.0f64; 16];
+        let mut coef = vec![0.0f32; gn];
+        let mut tau = vec![0.0f32; lanes];
+        let mut hgs = vec![0.0f64; gn];
+        // The path's tallies per cell, `[lm][c]`, flushed into every lane
+        // once the path ends.
+        let mut entries: Vec<(u32, [f32; 48])> = Vec::with_capacity(64);
+        // A chunk of paths' entries: `(cell, entry)` keys, each entry's path
+        // within the chunk and values `[entry][lm][c in chans]`, and each
+        // path's light factors `[path][light]`.
+        let width = nb * chans.len();
+        let mut keys: Vec<(u32, u32)> = Vec::new();
+        let mut chunk_paths: Vec<u32> = Vec::new();
+        let mut chunk_vals: Vec<f32> = Vec::new();
+        let mut chunk_coef: Vec<f32> = Vec::with_capacity(SHARED_CHUNK * gn);
+        let mut gathered: Vec<f32> = Vec::new();
+        // Rows `(lm, c)` of a cell's moments, `c` in `chans`: contiguous for
+        // all three channels, every third for one.
+        let (c0, row_stride) = (chans[0], (3 / chans.len()) * gn);
+        // Adds a chunk to the moments: per cell, (values)^T x (light
+        // factors), one matrix product over the cell's entries.
+        let flush_chunk = |moments: &mut [f32],
+                           keys: &mut Vec<(u32, u32)>,
+                           paths: &[u32],
+                           vals: &[f32],
+                           coef: &[f32],
+                           gathered: &mut Vec<f32>| {
+            keys.sort_unstable();
+            for group in keys.chunk_by(|a, b| a.0 == b.0) {
+                let q = group[0].0 as usize;
+                let ne = group.len();
+                gathered.clear();
+                let mut vt = Vec::with_capacity(ne * width);
+                for &(_, e) in group {
+                    let e = e as usize;
+                    vt.extend_from_slice(&vals[e * width..(e + 1) * width]);
+                    let p = paths[e] as usize;
+                    gathered.extend_from_slice(&coef[p * gn..(p + 1) * gn]);
+                }
+                let base = q * nb * lanes + c0 * gn;
+                let rows = width;
+                let len = (rows - 1) * row_stride + gn;
+                // (faer 0.24's `from_row_major_slice_with_stride_mut` lays
+                // the rows out as columns; the column-major view of the
+                // transpose is correct.)
+                let out = faer::MatMut::from_column_major_slice_with_stride_mut(
+                    &mut moments[base..base + len],
+                    gn,
+                    rows,
+                    row_stride,
+                )
+                .transpose_mut();
+                let v = faer::MatRef::from_row_major_slice(&vt, ne, width);
+                let f = faer::MatRef::from_row_major_slice(gathered, ne, gn);
+                faer::linalg::matmul::matmul(out, faer::Accum::Add, v.transpose(), f, 1.0f32, faer::Par::Seq);
+            }
+            keys.clear();
+        };
+        for path in lo..hi {
+            let mut rng = Stream::new(s.seed, stream, path);
+            let u = ((path - first) as f64 + rng.next()) / n as f64;
+            let v = em.cdf.partition_point(|&c| c <= u * em.total).min(em.cdf.len() - 1);
+            let vox = em.voxels[v] as usize;
+            let (i, j, k) = (vox % nx, (vox / nx) % ny, vox / (nx * ny));
+            let x = DVec3::new((i as f64 + rng.next()) * h, (j as f64 + rng.next()) * h, (k as f64 + rng.next()) * h);
+            let pi = &em.pi[v * gn..(v + 1) * gn];
+            let r = rng.next() as f32;
+            let mut acc_pi = 0.0f32;
+            let li = pi.iter().position(|&p| {
+                acc_pi += p;
+                r < acc_pi
+            });
+            let li = li.unwrap_or(gn - 1);
+            let g = vol.g[vox] as f64;
+            let d1 = sample_hg(-lights[li], g, rng.next2()).0;
+            let mut mix = 0.0f64;
+            for ((hv, w), p) in hgs.iter_mut().zip(lights).zip(pi) {
+                *hv = crate::phase::hg(-w.dot(d1), g);
+                mix += *p as f64 * *hv;
+            }
+            depth.at(x, &mut tau);
+            let norm = em.total / (em.weight[v] as f64 * mix);
+            for ((cf, hv), t) in coef.iter_mut().zip(&hgs).zip(&tau[e * gn..(e + 1) * gn]) {
+                *cf = (exp_neg(*t) as f64 * hv * norm) as f32;
+            }
+            *events += 1;
+            let a = vol.albedo[vox];
+            let mut w = [0.0f64; 3];
+            let mut m = 0.0f64;
+            for &c in chans {
+                w[c] = a[c] as f64;
+                m = m.max(w[c]);
+            }
+            if m <= 0.0 {
+                continue;
+            }
+            if m < RR_THRESHOLD {
+                let r = m / RR_THRESHOLD;
+                if rng.next() >= r {
+                    continue;
+                }
+                for &c in chans {
+                    w[c] /= r;
+                }
+            }
+            let (mut p, mut d, mut scatters) = (x, d1, 1u32);
+            loop {
+                let record = max_order == 0 || scatters < max_order;
+                if record {
+                    crate::sh::eval(s.gather.bands, d, &mut y).expect("bands within 1..=4");
+                }
+                let mut cur = u32::MAX;
+                let mut acc = [0.0f32; 3];
+                let put = |entries: &mut Vec<(u32, [f32; 48])>, q: u32, acc: [f32; 3]| {
+                    let at = match entries.iter().rposition(|(c, _)| *c == q) {
+                        Some(at) => at,
+                        None => {
+                            entries.push((q, [0.0; 48]));
+                            entries.len() - 1
+                        }
+                    };
+                    let row = &mut entries[at].1;
+                    for (lm, yl) in y[..nb].iter().enumerate() {
+                        for &c in chans {
+                            row[lm * 3 + c] += acc[c] * *yl as f32;
+                        }
+                    }
+                };
+                let fl = flight(vol, p, d, e, &mut rng, |idx, len| {
+                    if record {
+                        let q = cells.of_voxel[idx];
+                        if q != cur {
+                            if cur != u32::MAX {
+                                put(&mut entries, cur, acc);
+                            }
+                            cur = q;
+                            acc = [0.0; 3];
+                        }
+                        let (st, al) = (vol.sigma_t[idx], vol.albedo[idx]);
+                        for &c in chans {
+                            if st[c] * al[c] > 0.0 {
+                                acc[c] += (w[c] * len) as f32;
+                            }
+                        }
+                    }
+                });
+                if cur != u32::MAX {
+                    put(&mut entries, cur, acc);
+                }
+                match fl {
+                    Flight::Escape(exit, q) => {
+                        if exit == Exit::Bottom && (max_order == 0 || scatters <= max_order) {
+                            let t = super::photon::texel_index(q, tile, s.texels);
+                            for &c in chans {
+                                let dst = &mut down[t * lanes + c * gn..t * lanes + (c + 1) * gn];
+                                for (d, k) in dst.iter_mut().zip(&coef) {
+                                    *d += w[c] * *k as f64;
+                                }
+                            }
+                        }
+                        break;
+                    }
+                    Flight::Collide(q, idx) => {
+                        scatters += 1;
+                        *events += 1;
+                        if max_order > 0 && scatters > max_order {
+                            break;
+                        }
+                        let a = vol.albedo[idx];
+                        let mut m = 0.0f64;
+                        for &c in chans {
+                            w[c] *= a[c] as f64;
+                            m = m.max(w[c]);
+                        }
+                        if m <= 0.0 {
+                            break;
+                        }
+                        if m < RR_THRESHOLD {
+                            let r = m / RR_THRESHOLD;
+                            if rng.next() >= r {
+                                break;
+                            }
+                            for &c in chans {
+                                w[c] /= r;
+                            }
+                        }
+                        d = sample_hg(d, vol.g[idx] as f64, rng.next2()).0;
+                        p = q;
+                    }
+                }
+            }
+            // The path's cells join the chunk's entries; a full chunk is
+            // added to every lane of every cell it visited.
+            let pc = (chunk_coef.len() / gn) as u32;
+            chunk_coef.extend_from_slice(&coef);
+            for (q, row) in entries.drain(..) {
+                keys.push((q, (chunk_vals.len() / width) as u32));
+                chunk_paths.push(pc);
+                for lm in 0..nb {
+                    for &c in chans {
+                        chunk_vals.push(row[lm * 3 + c]);
+                    }
+                }
+            }
+            if chunk_coef.len() >= SHARED_CHUNK * gn {
+                flush_chunk(moments, &mut keys, &chunk_paths, &chunk_vals, &chunk_coef, &mut gathered);
+                chunk_coef.clear();
+                chunk_paths.clear();
+                chunk_vals.clear();
+            }
+        }
+        flush_chunk(moments, &mut keys, &chunk_paths, &chunk_vals, &chunk_coef, &mut gathered);
+    }
+
+    /// The shared photons of a light group: the same outputs as
+    /// [`Self::tally_sources`] for the group's lights, from `photons x
+    /// lights` paths that every light shares ([`Self::tally_group_batch`]),
+    /// their first-scattered source taken with the depths `depth`.
+    #[allow(clippy::too_many_arguments)]
+    fn tally_group(
+        &self,
+        cells: &Cells,
+        depth: &Depth,
+        lights: &[DVec3],
+        stream: u64,
+        tick: &(dyn Fn() + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<Tallied, TransportError> {
+        let s = &self.settings;
+        let gs = &s.gather;
+        let nb = gs.bands * gs.bands;
+        let batches = gs.batches as usize;
+        let gn = lights.len();
+        let lanes = 3 * gn;
+        let nt = self.texel_count();
+        let sets = channel_sets(self.vol);
+        let ems: Vec<Emission> = sets.iter().map(|set| Emission::new(self.vol, depth, gn, set)).collect();
+        // A batch is cut in a fixed number of pieces for the threads,
+        // summed in order, so that the result does not depend on the thread
+        // count.
+        // `photons` per light in all, as with photons per light.
+        let per_batch = (s.photons * gn as u64).div_ceil(batches as u64);
+        let per_piece = per_batch.div_ceil(SHARED_PIECES);
+        let mut moments = vec![0.0f32; cells.count * batches * nb * lanes];
+        let mut down = vec![vec![0.0f64; batches * nt * 3]; gn];
+        let mut events = 0u64;
+        // Each piece's private tallies, reused from batch to batch.
+        let mut pieces: Vec<Batch> = (0..SHARED_PIECES)
+            .map(|_| Batch { moments: vec![0.0; cells.count * nb * lanes], down: vec![0.0; nt * lanes], events: 0 })
+            .collect();
+        for b in 0..batches {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(TransportError::Cancelled);
+            }
+            let first = b as u64 * per_batch;
+            let ranges: Vec<(u64, u64)> = (0..SHARED_PIECES)
+                .map(|i| (first + (i * per_piece).min(per_batch), first + ((i + 1) * per_piece).min(per_batch)))
+                .collect();
+            pieces.par_iter_mut().zip(&ranges).for_each(|(piece, &r)| {
+                piece.moments.fill(0.0);
+                piece.down.fill(0.0);
+                for (si, (set, em)) in sets.iter().zip(&ems).enumerate() {
+                    self.tally_group_batch(
+                        cells,
+                        em,
+                        depth,
+                        lights,
+                        stream * 4 + si as u64,
+                        (first, per_batch),
+                        r,
+                        set,
+                        piece,
+                    );
+                }
+            });
+            let (sum, rest) = pieces.split_first_mut().expect("at least one piece");
+            for one in &*rest {
+                sum.moments.iter_mut().zip(&one.moments).for_each(|(x, y)| *x += y);
+                sum.down.iter_mut().zip(&one.down).for_each(|(x, y)| *x += y);
+            }
+            events += sum.events + rest.iter().map(|p| p.events).sum::<u64>();
+            sum.events = 0;
+            rest.iter_mut().for_each(|p| p.events = 0);
+            let n = per_batch as f64;
+            for q in 0..cells.count {
+                for lm in 0..nb {
+                    for lane in 0..lanes {
+                        let sv = cells.matter[q][lane / gn];
+                        let scale = if sv > 0.0 { 1.0 / (n * sv) } else { 0.0 };
+                        moments[((q * batches + b) * nb + lm) * lanes + lane] =
+                            (sum.moments[(q * nb + lm) * lanes + lane] as f64 * scale) as f32;
+                    }
+                }
+            }
+            // f_irra per unit E_perp per texel: the flux over A_texel.
+            let [tw, th] = self.vol.tile_size();
+            let per = nt as f64 / (n * tw * th);
+            for (j, dj) in down.iter_mut().enumerate() {
+                for t in 0..nt {
+                    for c in 0..3 {
+                        dj[(b * nt + t) * 3 + c] = sum.down[t * lanes + c * gn + j] * per;
+                    }
+                }
+            }
+            tick();
+        }
+        Ok((moments, down, events))
+    }
+
     /// Tallies every source's photons: returns the moments of all sources
     /// side by side, `[cell][batch][lm][lane]` (`lane = c * sources +
     /// source`), in radiance units (scaled by each photon's flux over the
@@ -492,7 +937,7 @@ impl Precompute<'_> {
         sources: &[(Source, u64, u64)],
         tick: &(dyn Fn() + Sync),
         cancel: &AtomicBool,
-    ) -> Result<(Vec<f32>, Vec<Vec<f64>>, u64), TransportError> {
+    ) -> Result<Tallied, TransportError> {
         let s = &self.settings;
         let gs = &s.gather;
         let nb = gs.bands * gs.bands;
@@ -802,8 +1247,12 @@ impl Precompute<'_> {
 
     /// Work ticks of one gather unit: one per wave of photon batches and one
     /// per view.
-    pub(super) fn gather_ticks(&self, sources: usize) -> u64 {
-        let items = sources * self.settings.gather.batches as usize;
+    pub(super) fn gather_ticks(&self, sources: usize, group: bool) -> u64 {
+        let batches = self.settings.gather.batches as usize;
+        if group && self.settings.gather.shared {
+            return (batches + self.views.count()) as u64;
+        }
+        let items = sources * batches;
         let wave = rayon::current_num_threads().max(1) * 2;
         (items.div_ceil(wave) + self.views.count()) as u64
     }
@@ -823,11 +1272,15 @@ impl Precompute<'_> {
         let sources: Vec<(Source, u64, u64)> =
             range.clone().map(|l| (Source::Light(self.lights.direction(l)), l as u64, self.settings.photons)).collect();
         let t0 = std::time::Instant::now();
-        let (moments, down, events) = self.tally_sources(&cells, &sources, tick, cancel)?;
-        let t1 = std::time::Instant::now();
         let depth = match self.settings.gather.lattice {
             0 => Depth::Exact { vol: self.vol, lights: &lights },
             r => Depth::Lattice(Lattice::new(self.vol, &lights, r)),
+        };
+        let t1 = std::time::Instant::now();
+        let (moments, down, events) = if self.settings.gather.shared {
+            self.tally_group(&cells, &depth, &lights, (1 << 33) + u as u64, tick, cancel)?
+        } else {
+            self.tally_sources(&cells, &sources, tick, cancel)?
         };
         let t2 = std::time::Instant::now();
         let nt = self.texel_count();
@@ -851,8 +1304,8 @@ impl Precompute<'_> {
             tick();
         }
         tracing::debug!(
-            tally_s = (t1 - t0).as_secs_f64(),
-            lattice_s = (t2 - t1).as_secs_f64(),
+            lattice_s = (t1 - t0).as_secs_f64(),
+            tally_s = (t2 - t1).as_secs_f64(),
             gather_s = t2.elapsed().as_secs_f64(),
             "gather estimator: light group {u}"
         );

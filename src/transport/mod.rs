@@ -291,7 +291,10 @@ impl<'a> Precompute<'a> {
     pub fn unit_ticks(&self, u: usize) -> u64 {
         match self.settings.estimator {
             Estimator::Photon => self.settings.batches as u64,
-            Estimator::Gather => self.gather_ticks(if u < self.group_count() { self.group(u).len() } else { 1 }),
+            Estimator::Gather => {
+                let group = u < self.group_count();
+                self.gather_ticks(if group { self.group(u).len() } else { 1 }, group)
+            }
         }
     }
 
