@@ -77,6 +77,7 @@ use crate::sampling::{Stream, cosine_hemisphere};
 use crate::stats::BatchStats;
 use crate::volume::BaseVolume;
 use glam::DVec3;
+use multiversion::multiversion;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -267,7 +268,7 @@ enum Depth<'a> {
 
 impl Depth<'_> {
     /// Every lane's optical depth at `p` (unwrapped x, y).
-    #[inline]
+    #[inline(always)]
     fn at(&self, p: DVec3, out: &mut [f32]) {
         match self {
             Depth::Lattice(l) => l.lookup(p, out),
@@ -304,8 +305,10 @@ impl Lattice {
         Lattice { dims, lanes, step, tau }
     }
 
-    /// Trilinear interpolation of every lane at `p` (unwrapped x, y).
-    #[inline]
+    /// Trilinear interpolation of every lane at `p` (unwrapped x, y);
+    /// always inlined, so that it takes the vector width of its caller
+    /// ([`gather_row`]).
+    #[inline(always)]
     fn lookup(&self, p: DVec3, out: &mut [f32]) {
         let [dx, dy, dz] = self.dims;
         let fx = p.x / self.step;
@@ -470,6 +473,204 @@ fn flight(vol: &BaseVolume, p: DVec3, d: DVec3, e: usize, rng: &mut Stream, mut 
         Some((t, idx)) => Flight::Collide(p + d * t, idx),
         None => Flight::Escape(exit, p + d * t_end),
     }
+}
+
+/// One cell's scattered source at a view, `out[batch][l][lane] = sum_m
+/// L_lm Y_lm(w_v)`, from its moments `src[batch][lm][lane]` (dispatched
+/// at run time like [`gather_row`]).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn sband_cell(out: &mut [f32], src: &[f32], y: &[f64; 16], bands: usize, lanes: usize) {
+    let nb = bands * bands;
+    for (b, out) in out.chunks_exact_mut(bands * lanes).enumerate() {
+        let src = &src[b * nb * lanes..(b + 1) * nb * lanes];
+        for l in 0..bands {
+            let dst = &mut out[l * lanes..(l + 1) * lanes];
+            for m in 0..2 * l + 1 {
+                let lm = l * l + m;
+                let yl = y[lm] as f32;
+                for (d, x) in dst.iter_mut().zip(&src[lm * lanes..(lm + 1) * lanes]) {
+                    *d += yl * x;
+                }
+            }
+        }
+    }
+}
+
+/// What the rows of one view's gather share.
+struct ViewRays<'a> {
+    vol: &'a BaseVolume,
+    cells: &'a Cells,
+    /// The scattered source's bands at this view, `[cell][batch][l][lane]`.
+    sband: &'a [f32],
+    depth: Option<&'a Depth<'a>>,
+    /// `-w_l . w_v` per light.
+    cos_l: &'a [f32],
+    wv: DVec3,
+    tx: usize,
+    /// Texel size, mm.
+    cw: f64,
+    ch: f64,
+    top: f64,
+    /// View rays per texel side.
+    nsx: usize,
+    nsy: usize,
+    steps: usize,
+    gn: usize,
+    lanes: usize,
+    batches: usize,
+    bands: usize,
+}
+
+/// One row of texels of a view's gather: per texel and lane the value and
+/// its standard error, `[texel][lane]`. Compiled also for AVX2 and chosen
+/// at run time (the lanes loops vectorise twice as wide; the portable
+/// build has SSE2 only).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn gather_row(r: &ViewRays, row: usize) -> (Vec<f32>, Vec<f32>) {
+    let ViewRays { vol, cells, sband, depth, cos_l, wv, tx, cw, ch, top, nsx, nsy, steps, gn, lanes, batches, bands } =
+        *r;
+    let mut val = vec![0.0f32; tx * lanes];
+    let mut se = vec![0.0f32; tx * lanes];
+    let mut ss = vec![0.0f32; lanes];
+    let mut ms = vec![0.0f32; batches * lanes];
+    let mut tau0 = vec![0.0f32; lanes];
+    let mut tau1 = vec![0.0f32; lanes];
+    let mut tr0 = vec![0.0f32; lanes];
+    let mut tr1 = vec![0.0f32; lanes];
+    let mut ph = vec![0.0f32; gn];
+    let mut weights: Vec<(u32, [f32; 12])> = Vec::with_capacity(64);
+    for i in 0..tx {
+        ss.fill(0.0);
+        ms.fill(0.0);
+        for a in 0..nsx {
+            for b in 0..nsy {
+                let x = (i as f64 + (a as f64 + 0.5) / nsx as f64) * cw;
+                let yy = (row as f64 + (b as f64 + 0.5) / nsy as f64) * ch;
+                let o = DVec3::new(x, yy, top);
+                let d = -wv;
+                let mut tv = [1.0f64; 3];
+                let mut have0 = false;
+                // One voxel chord of the view ray in `steps` pieces.
+                let mut piece = |idx: usize, t0: f64, t1: f64| -> bool {
+                    let st = vol.sigma_t[idx];
+                    if st[0] == 0.0 && st[1] == 0.0 && st[2] == 0.0 {
+                        have0 = false;
+                        return true;
+                    }
+                    let len = t1 - t0;
+                    let alb = vol.albedo[idx];
+                    let g = vol.g[idx];
+                    let mut esig = [0.0f64; 3];
+                    let mut wms = [0.0f32; 3];
+                    let mut sig_s = [0.0f32; 3];
+                    for c in 0..3 {
+                        let sc = st[c] as f64;
+                        esig[c] = (-sc * len).exp();
+                        // Integral of T_v over the segment.
+                        let int = if sc * len > 1e-6 { tv[c] * (1.0 - esig[c]) / sc } else { tv[c] * len };
+                        sig_s[c] = st[c] * alb[c];
+                        wms[c] = (int * sig_s[c] as f64) as f32;
+                    }
+                    // Scattered source from the tallied moments: the
+                    // weight of each (band, channel) of this cell, summed
+                    // over the texel's segments in it and applied once.
+                    let q = cells.of_voxel[idx];
+                    let gpow = [1.0f32, g, g * g, g * g * g];
+                    let e = match weights.iter().rposition(|(c, _)| *c == q) {
+                        Some(e) => e,
+                        None => {
+                            weights.push((q, [0.0; 12]));
+                            weights.len() - 1
+                        }
+                    };
+                    let wq = &mut weights[e].1;
+                    for l in 0..bands {
+                        for c in 0..3 {
+                            wq[l * 3 + c] += wms[c] * gpow[l];
+                        }
+                    }
+                    // Single scattering with the depths towards the lights.
+                    if let Some(lat) = depth {
+                        if !have0 {
+                            lat.at(o + d * t0, &mut tau0);
+                            for (t, x) in tr0.iter_mut().zip(&tau0) {
+                                *t = exp_neg(*x);
+                            }
+                        }
+                        lat.at(o + d * t1, &mut tau1);
+                        for (t, x) in tr1.iter_mut().zip(&tau1) {
+                            *t = exp_neg(*x);
+                        }
+                        let g2 = g * g;
+                        let k1 = (1.0 - g2) / (4.0 * std::f32::consts::PI);
+                        for (p, cl) in ph.iter_mut().zip(cos_l) {
+                            let den = 1.0 + g2 - 2.0 * g * cl;
+                            *p = k1 / (den * den.sqrt());
+                        }
+                        let lenf = len as f32;
+                        for c in 0..3 {
+                            let f = sig_s[c] * tv[c] as f32 * lenf;
+                            let es = esig[c] as f32;
+                            let sl = st[c] * lenf;
+                            let r = c * gn..(c + 1) * gn;
+                            // Equal lengths up front, so the loop has no
+                            // bounds checks and vectorises.
+                            let acc = &mut ss[r.clone()][..gn];
+                            let (t0s, t1s) = (&tr0[r.clone()][..gn], &tr1[r.clone()][..gn]);
+                            let (a0s, a1s) = (&tau0[r.clone()][..gn], &tau1[r][..gn]);
+                            let ph = &ph[..gn];
+                            for k in 0..gn {
+                                // x = a s, a = sigma_t + d tau_l / dt.
+                                let x = sl + a1s[k] - a0s[k];
+                                let t0v = t0s[k];
+                                let small = t0v * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0)));
+                                let big = (t0v - t1s[k] * es) / x;
+                                let q = if x.abs() < 1e-2 { small } else { big };
+                                acc[k] += f * ph[k] * q;
+                            }
+                        }
+                        std::mem::swap(&mut tau0, &mut tau1);
+                        std::mem::swap(&mut tr0, &mut tr1);
+                        have0 = true;
+                    }
+                    for c in 0..3 {
+                        tv[c] *= esig[c];
+                    }
+                    tv[0].max(tv[1]).max(tv[2]) > T_STOP
+                };
+                walk(vol, o, d, |idx, t0, t1| {
+                    let n = steps as f64;
+                    (0..steps).all(|k| piece(idx, t0 + (t1 - t0) * k as f64 / n, t0 + (t1 - t0) * (k + 1) as f64 / n))
+                });
+            }
+        }
+        for (q, wq) in weights.drain(..) {
+            let q = q as usize;
+            for bt in 0..batches {
+                let base = (q * batches + bt) * bands * lanes;
+                let acc = &mut ms[bt * lanes..(bt + 1) * lanes];
+                for l in 0..bands {
+                    let src = &sband[base + l * lanes..base + (l + 1) * lanes];
+                    for c in 0..3 {
+                        let f = wq[l * 3 + c];
+                        let (dst, sr) = (&mut acc[c * gn..(c + 1) * gn], &src[c * gn..(c + 1) * gn]);
+                        for (dd, x) in dst.iter_mut().zip(sr) {
+                            *dd += f * x;
+                        }
+                    }
+                }
+            }
+        }
+        let inv = 1.0 / (nsx * nsy) as f32;
+        let bf = batches as f32;
+        for lane in 0..lanes {
+            let mean = (0..batches).map(|b| ms[b * lanes + lane]).sum::<f32>() / bf;
+            let var = (0..batches).map(|b| (ms[b * lanes + lane] - mean).powi(2)).sum::<f32>() / (bf * (bf - 1.0));
+            val[i * lanes + lane] = (ss[lane] + mean) * inv;
+            se[i * lanes + lane] = var.sqrt() * inv;
+        }
+    }
+    (val, se)
 }
 
 impl Precompute<'_> {
@@ -1047,21 +1248,11 @@ impl Precompute<'_> {
         let t_start = std::time::Instant::now();
         sband.clear();
         sband.resize(cells.count * batches * bands * lanes, 0.0);
-        sband.par_chunks_mut(batches * bands * lanes).enumerate().for_each(|(q, out)| {
-            for b in 0..batches {
-                let src = &moments[(q * batches + b) * nb * lanes..(q * batches + b + 1) * nb * lanes];
-                for l in 0..bands {
-                    let dst = &mut out[(b * bands + l) * lanes..(b * bands + l + 1) * lanes];
-                    for m in 0..2 * l + 1 {
-                        let lm = l * l + m;
-                        let yl = y[lm] as f32;
-                        for (d, x) in dst.iter_mut().zip(&src[lm * lanes..(lm + 1) * lanes]) {
-                            *d += yl * x;
-                        }
-                    }
-                }
-            }
-        });
+        let per_cell = batches * nb * lanes;
+        sband
+            .par_chunks_mut(batches * bands * lanes)
+            .enumerate()
+            .for_each(|(q, out)| sband_cell(out, &moments[q * per_cell..(q + 1) * per_cell], &y, bands, lanes));
         // -w_l . w_v per light: the cosine of the single-scattering angle.
         let cos_l: Vec<f32> = lights.iter().map(|w| (-w.dot(wv)) as f32).collect();
         let [tx, ty] = s.texels;
@@ -1077,156 +1268,26 @@ impl Precompute<'_> {
         let steps = gs.chord_steps;
         let t_band = t_start.elapsed().as_secs_f64();
         let sband = &sband[..];
-        let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..ty)
-            .into_par_iter()
-            .map(|row| {
-                let mut val = vec![0.0f32; tx * lanes];
-                let mut se = vec![0.0f32; tx * lanes];
-                let mut ss = vec![0.0f32; lanes];
-                let mut ms = vec![0.0f32; batches * lanes];
-                let mut tau0 = vec![0.0f32; lanes];
-                let mut tau1 = vec![0.0f32; lanes];
-                let mut tr0 = vec![0.0f32; lanes];
-                let mut tr1 = vec![0.0f32; lanes];
-                let mut ph = vec![0.0f32; gn];
-                let mut weights: Vec<(u32, [f32; 12])> = Vec::with_capacity(64);
-                for i in 0..tx {
-                    ss.fill(0.0);
-                    ms.fill(0.0);
-                    for a in 0..nsx {
-                        for b in 0..nsy {
-                            let x = (i as f64 + (a as f64 + 0.5) / nsx as f64) * cw;
-                            let yy = (row as f64 + (b as f64 + 0.5) / nsy as f64) * ch;
-                            let o = DVec3::new(x, yy, top);
-                            let d = -wv;
-                            let mut tv = [1.0f64; 3];
-                            let mut have0 = false;
-                            // One voxel chord of the view ray in `steps` pieces.
-                            let mut piece = |idx: usize, t0: f64, t1: f64| -> bool {
-                                let st = vol.sigma_t[idx];
-                                if st[0] == 0.0 && st[1] == 0.0 && st[2] == 0.0 {
-                                    have0 = false;
-                                    return true;
-                                }
-                                let len = t1 - t0;
-                                let alb = vol.albedo[idx];
-                                let g = vol.g[idx];
-                                let mut esig = [0.0f64; 3];
-                                let mut wms = [0.0f32; 3];
-                                let mut sig_s = [0.0f32; 3];
-                                for c in 0..3 {
-                                    let sc = st[c] as f64;
-                                    esig[c] = (-sc * len).exp();
-                                    // Integral of T_v over the segment.
-                                    let int = if sc * len > 1e-6 { tv[c] * (1.0 - esig[c]) / sc } else { tv[c] * len };
-                                    sig_s[c] = st[c] * alb[c];
-                                    wms[c] = (int * sig_s[c] as f64) as f32;
-                                }
-                                // Scattered source from the tallied moments: the
-                                // weight of each (band, channel) of this cell, summed
-                                // over the texel's segments in it and applied once.
-                                let q = cells.of_voxel[idx];
-                                let gpow = [1.0f32, g, g * g, g * g * g];
-                                let e = match weights.iter().rposition(|(c, _)| *c == q) {
-                                    Some(e) => e,
-                                    None => {
-                                        weights.push((q, [0.0; 12]));
-                                        weights.len() - 1
-                                    }
-                                };
-                                let wq = &mut weights[e].1;
-                                for l in 0..bands {
-                                    for c in 0..3 {
-                                        wq[l * 3 + c] += wms[c] * gpow[l];
-                                    }
-                                }
-                                // Single scattering with the depths towards the lights.
-                                if let Some(lat) = depth {
-                                    if !have0 {
-                                        lat.at(o + d * t0, &mut tau0);
-                                        for (t, x) in tr0.iter_mut().zip(&tau0) {
-                                            *t = exp_neg(*x);
-                                        }
-                                    }
-                                    lat.at(o + d * t1, &mut tau1);
-                                    for (t, x) in tr1.iter_mut().zip(&tau1) {
-                                        *t = exp_neg(*x);
-                                    }
-                                    let g2 = g * g;
-                                    let k1 = (1.0 - g2) / (4.0 * std::f32::consts::PI);
-                                    for (p, cl) in ph.iter_mut().zip(&cos_l) {
-                                        let den = 1.0 + g2 - 2.0 * g * cl;
-                                        *p = k1 / (den * den.sqrt());
-                                    }
-                                    let lenf = len as f32;
-                                    for c in 0..3 {
-                                        let f = sig_s[c] * tv[c] as f32 * lenf;
-                                        let es = esig[c] as f32;
-                                        let sl = st[c] * lenf;
-                                        let r = c * gn..(c + 1) * gn;
-                                        // Equal lengths up front, so the loop has no
-                                        // bounds checks and vectorises.
-                                        let acc = &mut ss[r.clone()][..gn];
-                                        let (t0s, t1s) = (&tr0[r.clone()][..gn], &tr1[r.clone()][..gn]);
-                                        let (a0s, a1s) = (&tau0[r.clone()][..gn], &tau1[r][..gn]);
-                                        let ph = &ph[..gn];
-                                        for k in 0..gn {
-                                            // x = a s, a = sigma_t + d tau_l / dt.
-                                            let x = sl + a1s[k] - a0s[k];
-                                            let t0v = t0s[k];
-                                            let small = t0v * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0)));
-                                            let big = (t0v - t1s[k] * es) / x;
-                                            let q = if x.abs() < 1e-2 { small } else { big };
-                                            acc[k] += f * ph[k] * q;
-                                        }
-                                    }
-                                    std::mem::swap(&mut tau0, &mut tau1);
-                                    std::mem::swap(&mut tr0, &mut tr1);
-                                    have0 = true;
-                                }
-                                for c in 0..3 {
-                                    tv[c] *= esig[c];
-                                }
-                                tv[0].max(tv[1]).max(tv[2]) > T_STOP
-                            };
-                            walk(vol, o, d, |idx, t0, t1| {
-                                let n = steps as f64;
-                                (0..steps).all(|k| {
-                                    piece(idx, t0 + (t1 - t0) * k as f64 / n, t0 + (t1 - t0) * (k + 1) as f64 / n)
-                                })
-                            });
-                        }
-                    }
-                    for (q, wq) in weights.drain(..) {
-                        let q = q as usize;
-                        for bt in 0..batches {
-                            let base = (q * batches + bt) * bands * lanes;
-                            let acc = &mut ms[bt * lanes..(bt + 1) * lanes];
-                            for l in 0..bands {
-                                let src = &sband[base + l * lanes..base + (l + 1) * lanes];
-                                for c in 0..3 {
-                                    let f = wq[l * 3 + c];
-                                    let (dst, sr) = (&mut acc[c * gn..(c + 1) * gn], &src[c * gn..(c + 1) * gn]);
-                                    for (dd, x) in dst.iter_mut().zip(sr) {
-                                        *dd += f * x;
-                                    }
-                                }
-                            }
-                        }
-                    }
-                    let inv = 1.0 / (nsx * nsy) as f32;
-                    let bf = batches as f32;
-                    for lane in 0..lanes {
-                        let mean = (0..batches).map(|b| ms[b * lanes + lane]).sum::<f32>() / bf;
-                        let var = (0..batches).map(|b| (ms[b * lanes + lane] - mean).powi(2)).sum::<f32>()
-                            / (bf * (bf - 1.0));
-                        val[i * lanes + lane] = (ss[lane] + mean) * inv;
-                        se[i * lanes + lane] = var.sqrt() * inv;
-                    }
-                }
-                (val, se)
-            })
-            .collect();
+        let rays = ViewRays {
+            vol,
+            cells,
+            sband,
+            depth,
+            cos_l: &cos_l,
+            wv,
+            tx,
+            cw,
+            ch,
+            top,
+            nsx,
+            nsy,
+            steps,
+            gn,
+            lanes,
+            batches,
+            bands,
+        };
+        let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..ty).into_par_iter().map(|row| gather_row(&rays, row)).collect();
         tracing::trace!(band_s = t_band, rays_s = t_start.elapsed().as_secs_f64() - t_band, "gather view {v}");
         let mut val = Vec::with_capacity(tx * ty * lanes);
         let mut se = Vec::with_capacity(tx * ty * lanes);
