@@ -75,9 +75,11 @@ const DEMO_MARKER: &str = "demo-seeded";
 /// The demo's transport budgets: a quick preview (32 x 32 texels, 6 x 6
 /// directions, 600 photons per light: about 15 s, and its torus about as
 /// long again, on two loaded cores, so a translucent object shows within a
-/// minute of the first start), then the README's budget (2000 photons per
-/// light over the default 64 x 64 texels and 8 x 8 directions: about 4
-/// minutes there).
+/// minute of the first start), then the paper's resolution by the gather
+/// estimator with shared photons (8000 photons per light over 64 x 64
+/// texels and 8 x 8 directions: about 25 s alone on two cores, 1.2 %
+/// relative noise, against about 4 minutes and 27 % for the photon
+/// estimator at 2000; BENCHMARKS.md).
 fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
     let d = srtf::transport::Settings::default();
     let quick = srtf::transport::Settings {
@@ -88,7 +90,8 @@ fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
         light_group: 36,
         ..d.clone()
     };
-    [("quick preview", quick), ("demo", srtf::transport::Settings { photons: 2000, ..d })]
+    let full = srtf::transport::Settings { photons: 8000, estimator: srtf::transport::Estimator::Gather, ..d };
+    [("quick preview", quick), ("demo", full)]
 }
 
 /// One demo object: a preset material on a built-in mesh over a marble core.
