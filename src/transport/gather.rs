@@ -442,6 +442,31 @@ fn channel_sets(vol: &BaseVolume) -> Vec<Vec<usize>> {
     }
 }
 
+/// A scattering event's effect on a path's channel weights `w`: times the
+/// albedo, then Russian roulette once the largest is below
+/// `RR_THRESHOLD`. Returns whether the path goes on.
+#[inline]
+fn scatter_weight(w: &mut [f64; 3], albedo: [f32; 3], chans: &[usize], rng: &mut Stream) -> bool {
+    let mut m = 0.0f64;
+    for &c in chans {
+        w[c] *= albedo[c] as f64;
+        m = m.max(w[c]);
+    }
+    if m <= 0.0 {
+        return false;
+    }
+    if m < RR_THRESHOLD {
+        let r = m / RR_THRESHOLD;
+        if rng.next() >= r {
+            return false;
+        }
+        for &c in chans {
+            w[c] /= r;
+        }
+    }
+    true
+}
+
 /// Outcome of a free flight.
 enum Flight {
     Collide(DVec3, usize),
@@ -745,23 +770,8 @@ impl Precompute<'_> {
                         if max_order > 0 && scatters > max_order {
                             break;
                         }
-                        let a = vol.albedo[idx];
-                        let mut m = 0.0f64;
-                        for &c in chans {
-                            w[c] *= a[c] as f64;
-                            m = m.max(w[c]);
-                        }
-                        if m <= 0.0 {
+                        if !scatter_weight(&mut w, vol.albedo[idx], chans, &mut rng) {
                             break;
-                        }
-                        if m < RR_THRESHOLD {
-                            let r = m / RR_THRESHOLD;
-                            if rng.next() >= r {
-                                break;
-                            }
-                            for &c in chans {
-                                w[c] /= r;
-                            }
                         }
                         d = sample_hg(d, vol.g[idx] as f64, rng.next2()).0;
                         p = q;
@@ -903,24 +913,9 @@ impl Precompute<'_> {
                 *cf = (exp_neg(*t) as f64 * hv * norm) as f32;
             }
             *events += 1;
-            let a = vol.albedo[vox];
-            let mut w = [0.0f64; 3];
-            let mut m = 0.0f64;
-            for &c in chans {
-                w[c] = a[c] as f64;
-                m = m.max(w[c]);
-            }
-            if m <= 0.0 {
+            let mut w = [1.0f64; 3];
+            if !scatter_weight(&mut w, vol.albedo[vox], chans, &mut rng) {
                 continue;
-            }
-            if m < RR_THRESHOLD {
-                let r = m / RR_THRESHOLD;
-                if rng.next() >= r {
-                    continue;
-                }
-                for &c in chans {
-                    w[c] /= r;
-                }
             }
             let (mut p, mut d, mut scatters) = (x, d1, 1u32);
             loop {
@@ -985,23 +980,8 @@ impl Precompute<'_> {
                         if max_order > 0 && scatters > max_order {
                             break;
                         }
-                        let a = vol.albedo[idx];
-                        let mut m = 0.0f64;
-                        for &c in chans {
-                            w[c] *= a[c] as f64;
-                            m = m.max(w[c]);
-                        }
-                        if m <= 0.0 {
+                        if !scatter_weight(&mut w, vol.albedo[idx], chans, &mut rng) {
                             break;
-                        }
-                        if m < RR_THRESHOLD {
-                            let r = m / RR_THRESHOLD;
-                            if rng.next() >= r {
-                                break;
-                            }
-                            for &c in chans {
-                                w[c] /= r;
-                            }
                         }
                         d = sample_hg(d, vol.g[idx] as f64, rng.next2()).0;
                         p = q;
