@@ -38,6 +38,8 @@ fn skin1_shell() -> Tables {
         photons: 400,
         light_group: 64,
         batches: 8,
+        // The unbiased estimator: the tolerances below are set by its reported errors.
+        estimator: srtf::transport::Estimator::Photon,
         ..Settings::default()
     };
     Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()

@@ -157,8 +157,7 @@ async fn cancel_and_queue_limits() {
     let (_, vol) = post_json(http, &srv.url("/v1/volumes"), &tiny_volume()).await;
     let vid = vol["id"].as_str().unwrap();
     // A long job occupies the worker; the next fills the queue; the third is refused.
-    let slow =
-        json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 200000, "batches": 400, "light_group": 2});
+    let slow = json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 200000, "batches": 400, "light_group": 2, "estimator": "photon"});
     let (st, a) = post_json(http, &srv.url("/v1/materials"), &json!({"volume": vid, "settings": slow})).await;
     assert_eq!(st, 202);
     let a = a["job"]["id"].as_str().unwrap().to_string();

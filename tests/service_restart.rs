@@ -37,7 +37,7 @@ fn spawn(data: &std::path::Path) -> (Child, String) {
 /// The settings of a job slow enough to interrupt: 9 work units (8 light
 /// groups and the core pass).
 fn slow_settings() -> serde_json::Value {
-    json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 3000, "batches": 4, "light_group": 2})
+    json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 3000, "batches": 4, "light_group": 2, "estimator": "photon"})
 }
 
 /// Submits the slow material job on volume `vid` and waits until it runs

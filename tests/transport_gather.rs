@@ -1,4 +1,4 @@
-//! The gather estimator (opt-in: `estimator: gather`) against the exact oracles of
+//! The gather estimator (the default, `estimator: gather`) against the exact oracles of
 //! PHYSICS.md and against the unbiased photon estimator. (The pure absorber,
 //! thread-count determinism and progress tests in `transport_oracles.rs` run
 //! both estimators.) Its single
@@ -66,11 +66,16 @@ fn tile_means(t: &Tables, reference: &Tables) -> (f64, f64) {
 }
 
 #[test]
-fn the_gather_estimator_is_opt_in_and_old_files_read_as_photon() {
-    // Until its bias is below its noise on every preset, the default stays
-    // the unbiased photon estimator (BENCHMARKS.md, "gather estimator").
-    let s = Settings { estimator: Estimator::Gather, ..Settings::default() };
-    assert_eq!(Settings::default().estimator, Estimator::Photon);
+fn the_gather_estimator_is_the_default_and_old_files_read_as_photon() {
+    // The gather estimator is the default: at the paper's resolution it
+    // reaches 1 % noise in about 25 s, where the photon estimator needs
+    // hours; its bias is measured against the photon estimator
+    // (BENCHMARKS.md, "The gather estimator"). Each estimator has its own
+    // default photon count.
+    let s = Settings::default();
+    assert_eq!(s.estimator, Estimator::Gather);
+    assert_eq!(s.photons, srtf::transport::default_photons(Estimator::Gather));
+    assert!(srtf::transport::default_photons(Estimator::Photon) < s.photons);
     // A material file written before the estimator field existed was made by
     // the photon estimator, and reads back so.
     let mut j = serde_json::to_value(&s).unwrap();

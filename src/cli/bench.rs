@@ -21,11 +21,13 @@ pub struct Args {
     /// The preset, as JSON.
     #[arg(long, default_value = r#"{"name":"jade","seed":1}"#)]
     pub preset: String,
-    /// Photons per light direction of each run, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "125,250,500,1000")]
+    /// Photons per light direction of each run, comma-separated (the
+    /// defaults suit the gather estimator; the photon estimator's table in
+    /// BENCHMARKS.md used 250,500,1000,2000).
+    #[arg(long, value_delimiter = ',', default_value = "2000,4000,8000,16000")]
     pub budgets: Vec<u64>,
     /// Light group sizes to compare, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "16,64")]
+    #[arg(long, value_delimiter = ',', default_value = "64")]
     pub groups: Vec<usize>,
     /// The reference run has this many times the largest budget.
     #[arg(long, default_value_t = 16)]
@@ -40,8 +42,8 @@ pub struct Args {
     /// (it must have the same resolution), else compute it and save it there.
     #[arg(long)]
     pub reference_file: Option<std::path::PathBuf>,
-    /// The estimator of the timed runs.
-    #[arg(long, value_enum, default_value = "photon")]
+    /// The estimator of the timed runs (default: the shipped one).
+    #[arg(long, value_enum, default_value = "gather")]
     pub estimator: EstimatorArg,
     /// The estimator of the reference run (default: the timed runs' one).
     #[arg(long, value_enum)]

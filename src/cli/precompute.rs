@@ -51,9 +51,11 @@ pub struct Args {
     /// Light directions per side of the hemisphere grid.
     #[arg(long, default_value_t = 8)]
     pub lights: usize,
-    /// Photons per light direction (and for the core pass).
-    #[arg(long, default_value_t = Settings::default().photons)]
-    pub photons: u64,
+    /// Photons per light direction (and for the core pass). Default: 16000
+    /// for the gather estimator (about 1 % relative noise at the paper's
+    /// resolution), 4000 for the photon estimator.
+    #[arg(long)]
+    pub photons: Option<u64>,
     /// Light directions per work unit sharing photons (multiple importance sampling).
     #[arg(long, default_value_t = Settings::default().light_group)]
     pub light_group: usize,
@@ -61,11 +63,11 @@ pub struct Args {
     /// estimator.
     #[arg(long, default_value_t = 16)]
     pub batches: u32,
-    /// The estimator: photon (unbiased light tracing with next-event
-    /// estimation, the default) or gather (deterministic single scattering
-    /// and tallied angular moments: far less noise for the time, with a
-    /// measured discretisation bias).
-    #[arg(long, value_enum, default_value = "photon")]
+    /// The estimator: gather (the default: deterministic single scattering
+    /// and tallied angular moments, far less noise for the time, with a
+    /// measured discretisation bias) or photon (unbiased light tracing with
+    /// next-event estimation, the reference the gather is measured against).
+    #[arg(long, value_enum, default_value = "gather")]
     pub estimator: super::bench::EstimatorArg,
     /// Settings of the gather estimator.
     #[command(flatten)]
@@ -176,7 +178,7 @@ pub fn run(a: Args) -> Result<()> {
         texels: [a.texels, a.texels],
         view_n: a.views,
         light_n: a.lights,
-        photons: a.photons,
+        photons: a.photons.unwrap_or_else(|| srtf::transport::default_photons(a.estimator.into())),
         batches: a.batches,
         light_group: a.light_group,
         seed: a.seed,

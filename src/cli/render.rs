@@ -6,7 +6,8 @@
 //! needs and the document may not hold precomputed is made on the way:
 //! - `material`: a material asset (`{"asset": "m.srtfmat"}`) is used as is;
 //!   a base volume (preset or file) is precomputed first at `--photons`
-//!   per light (slow at the default resolution: minutes);
+//!   per light by the default (gather) estimator: about 25 s at the paper's
+//!   resolution on two cores;
 //! - `object`: an object asset is used as is; a built-in or a mesh file is
 //!   precomputed over the document's core (seconds); the slab becomes the
 //!   built-in slab mesh (a plate 50 tiles wide) seen through one tile;
@@ -41,8 +42,9 @@ pub struct Args {
     /// Render with the CPU twin of the GPU renderer instead (shadow rays).
     #[arg(long)]
     pub cpu: bool,
-    /// Photons per light when the material must be precomputed.
-    #[arg(long, default_value_t = 2000)]
+    /// Photons per light when the material must be precomputed (default:
+    /// the precompute's, 16000 for its gather estimator).
+    #[arg(long, default_value_t = Settings::default().photons)]
     pub photons: u64,
     /// Write the precomputed material here.
     #[arg(long)]

@@ -72,26 +72,24 @@ pub struct Args {
 /// Marker written once the demo's jobs are submitted.
 const DEMO_MARKER: &str = "demo-seeded";
 
-/// The demo's transport budgets: a quick preview (32 x 32 texels, 6 x 6
-/// directions, 600 photons per light: about 15 s, and its torus about as
-/// long again, on two loaded cores, so a translucent object shows within a
-/// minute of the first start), then the paper's resolution by the gather
-/// estimator with shared photons (8000 photons per light over 64 x 64
-/// texels and 8 x 8 directions: about 25 s alone on two cores, 1.2 %
-/// relative noise, against about 4 minutes and 27 % for the photon
-/// estimator at 2000; BENCHMARKS.md).
+/// The demo's transport budgets, both by the default (gather) estimator
+/// with shared photons: a quick preview (32 x 32 texels, 6 x 6 directions,
+/// 8000 photons per light: about 9 s alone on two cores, 1.4 % relative
+/// noise, so a translucent object shows within a minute of the first start
+/// on loaded cores), then the paper's resolution at the precompute's
+/// defaults (64 x 64 texels, 8 x 8 directions, 16 000 photons per light:
+/// about 25 s, 0.84 % noise; BENCHMARKS.md).
 fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
     let d = srtf::transport::Settings::default();
     let quick = srtf::transport::Settings {
         texels: [32, 32],
         view_n: 6,
         light_n: 6,
-        photons: 600,
+        photons: 8000,
         light_group: 36,
         ..d.clone()
     };
-    let full = srtf::transport::Settings { photons: 8000, estimator: srtf::transport::Estimator::Gather, ..d };
-    [("quick preview", quick), ("demo", full)]
+    [("quick preview", quick), ("demo", d)]
 }
 
 /// One demo object: a preset material on a built-in mesh over a marble core.

@@ -583,7 +583,12 @@ async fn post_material(State(s): State<S>, headers: HeaderMap, b: Result<Bytes, 
         let volume = str_field(&m, "volume")?
             .ok_or_else(|| ApiError::invalid("missing_field", "volume is required").field("volume"))?;
         let vrec = reference(&s, AssetKind::Volume, volume, "volume")?;
-        let t: crate::transport::Settings = settings(&m, "settings", &crate::transport::Settings::default())?;
+        let mut t: crate::transport::Settings = settings(&m, "settings", &crate::transport::Settings::default())?;
+        // Each estimator has its own default photon count (16000 for the
+        // gather, 4000 for the photon estimator, as `srtf precompute`).
+        if m.get("settings").and_then(|o| o.get("photons")).is_none() {
+            t.photons = crate::transport::default_photons(t.estimator);
+        }
         check_material_settings(&s, &t)?;
         let name = str_field(&m, "name")?.map_or_else(|| format!("material of {}", vrec.name), str::to_string);
         submitted(&s, s.jobs.submit(JobSpec::Material { volume: vrec.id, settings: t }, &name))

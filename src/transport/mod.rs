@@ -28,14 +28,18 @@
 //!   light of the group ([`photon::trace_group`]). The three colour channels
 //!   share one path by a path-level balance heuristic ([`photon`] module docs).
 //!
-//! This estimator (`Estimator::Photon`, the default) is unbiased: no angular
-//! or spatial binning beyond the texel box filter that is part of the
-//! definition. The [`gather`] estimator (`Estimator::Gather`, opt-in)
-//! computes single scattering deterministically and shares photon-tallied
-//! angular moments across texels: far less noise for the time, with a
-//! discretisation bias measured against this one. Its error goes to zero as the
-//! number of photons grows, and each value's standard error comes from
-//! independent batches of photons.
+//! This estimator (`Estimator::Photon`) is unbiased: no angular or spatial
+//! binning beyond the texel box filter that is part of the definition, and it
+//! is the reference the other one is measured against. The [`gather`]
+//! estimator (`Estimator::Gather`, the default) computes single scattering
+//! deterministically and shares photon-tallied angular moments across
+//! texels: on the jade preset at the paper's resolution 0.84 % relative noise
+//! in 25 s on two cores where this one reaches about 50 %, with a
+//! discretisation bias (about 5 % RMS per entry there, about 1 % in rendered
+//! frames) that falls as its parameters are refined and is measured against
+//! this one (BENCHMARKS.md). Both estimators' errors go to zero as their
+//! parameters grow, and each value's standard error comes from independent
+//! batches of photons.
 //!
 //! # Work units and determinism
 //! The unit of work is one group of light directions (one light with
@@ -80,7 +84,8 @@ pub struct Settings {
     pub light_n: usize,
     /// Photons per light direction. A group of `light_group` lights traces
     /// `photons * light_group` photons, each of which contributes to every
-    /// light of the group; the core pass traces as many.
+    /// light of the group; the core pass traces as many. The default depends
+    /// on the estimator ([`default_photons`]).
     pub photons: u64,
     /// Light directions per work unit, sharing photons by multiple importance
     /// sampling (1: every light on its own).
@@ -109,14 +114,26 @@ pub struct Settings {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Estimator {
-    /// Light tracing with next-event estimation ([`photon`]): unbiased, the
-    /// default, and the reference the gather estimator's discretisation is
-    /// measured against.
+    /// Light tracing with next-event estimation ([`photon`]): unbiased, and
+    /// the reference the gather estimator's discretisation is measured
+    /// against.
     Photon,
     /// Deterministic single scattering and photon-tallied angular moments,
-    /// gathered along view rays ([`gather`]): opt-in; far less noise for
-    /// the time, with a discretisation bias (BENCHMARKS.md).
+    /// gathered along view rays ([`gather`]): the default; far less noise
+    /// for the time, with a measured discretisation bias (BENCHMARKS.md).
     Gather,
+}
+
+/// The default photons per light of each estimator: the gather estimator's
+/// reaches 1 % relative noise on the jade preset at the paper's resolution
+/// (0.84 %, about 25 s on two cores); the photon estimator's is a few
+/// minutes' work there (about 20 % noise), since it needs some 1e6 photons
+/// per light for 1 %.
+pub fn default_photons(estimator: Estimator) -> u64 {
+    match estimator {
+        Estimator::Photon => 4000,
+        Estimator::Gather => 16000,
+    }
 }
 
 fn legacy_estimator() -> Estimator {
@@ -133,13 +150,13 @@ impl Default for Settings {
             texels: [64, 64],
             view_n: 8,
             light_n: 8,
-            photons: 4000,
+            photons: default_photons(Estimator::Gather),
             light_group: 64,
             batches: 16,
             direct_samples: 3,
             seed: 1,
             max_order: 0,
-            estimator: Estimator::Photon,
+            estimator: Estimator::Gather,
             gather: gather::GatherSettings::default(),
         }
     }
