@@ -317,10 +317,15 @@ impl Lattice {
         let (x0, y0) = (fx.floor(), fy.floor());
         let z0 = fz.floor().min((dz - 2) as f64);
         let (tx, ty, tz) = ((fx - x0) as f32, (fy - y0) as f32, (fz - z0) as f32);
-        let i0 = (x0 as i64).rem_euclid(dx as i64) as usize;
-        let j0 = (y0 as i64).rem_euclid(dy as i64) as usize;
+        // Wrapped without a division where the point is in the first tile.
+        let wrap = |x: f64, n: usize| {
+            let i = x as i64;
+            if (0..n as i64).contains(&i) { i as usize } else { i.rem_euclid(n as i64) as usize }
+        };
+        let (i0, j0) = (wrap(x0, dx), wrap(y0, dy));
         let k0 = z0 as usize;
-        let (i1, j1) = ((i0 + 1) % dx, (j0 + 1) % dy);
+        let next = |i: usize, n: usize| if i + 1 == n { 0 } else { i + 1 };
+        let (i1, j1) = (next(i0, dx), next(j0, dy));
         let l = self.lanes;
         let at = |i: usize, j: usize, k: usize| {
             let b = ((k * dy + j) * dx + i) * l;
@@ -831,9 +836,10 @@ impl Precompute<'_> {
         let mut coef = vec![0.0f32; gn];
         let mut tau = vec![0.0f32; lanes];
         let mut hgs = vec![0.0f64; gn];
-        // The path's tallies per cell, `[lm][c]`, flushed into every lane
-        // once the path ends.
-        let mut entries: Vec<(u32, [f32; 48])> = Vec::with_capacity(64);
+        // The cells the current path visited, in order of first visit: the
+        // path's tally in its `k`-th cell is row `row0 + k` of `chunk_vals`.
+        let mut path_cells: Vec<u32> = Vec::with_capacity(64);
+        let nc = chans.len();
         // A chunk of paths' entries: `(cell, entry)` keys, each entry's path
         // within the chunk and values `[entry][lm][c in chans]`, and each
         // path's light factors `[path][light]`.
@@ -843,6 +849,7 @@ impl Precompute<'_> {
         let mut chunk_vals: Vec<f32> = Vec::new();
         let mut chunk_coef: Vec<f32> = Vec::with_capacity(SHARED_CHUNK * gn);
         let mut gathered: Vec<f32> = Vec::new();
+        let mut vt: Vec<f32> = Vec::new();
         // Rows `(lm, c)` of a cell's moments, `c` in `chans`: contiguous for
         // all three channels, every third for one.
         let (c0, row_stride) = (chans[0], (3 / chans.len()) * gn);
@@ -853,13 +860,14 @@ impl Precompute<'_> {
                            paths: &[u32],
                            vals: &[f32],
                            coef: &[f32],
-                           gathered: &mut Vec<f32>| {
+                           gathered: &mut Vec<f32>,
+                           vt: &mut Vec<f32>| {
             keys.sort_unstable();
             for group in keys.chunk_by(|a, b| a.0 == b.0) {
                 let q = group[0].0 as usize;
                 let ne = group.len();
                 gathered.clear();
-                let mut vt = Vec::with_capacity(ne * width);
+                vt.clear();
                 for &(_, e) in group {
                     let e = e as usize;
                     vt.extend_from_slice(&vals[e * width..(e + 1) * width]);
@@ -879,7 +887,7 @@ impl Precompute<'_> {
                     row_stride,
                 )
                 .transpose_mut();
-                let v = faer::MatRef::from_row_major_slice(&vt, ne, width);
+                let v = faer::MatRef::from_row_major_slice(vt, ne, width);
                 let f = faer::MatRef::from_row_major_slice(gathered, ne, gn);
                 faer::linalg::matmul::matmul(out, faer::Accum::Add, v.transpose(), f, 1.0f32, faer::Par::Seq);
             }
@@ -918,6 +926,8 @@ impl Precompute<'_> {
                 continue;
             }
             let (mut p, mut d, mut scatters) = (x, d1, 1u32);
+            let row0 = chunk_vals.len() / width;
+            path_cells.clear();
             loop {
                 let record = max_order == 0 || scatters < max_order;
                 if record {
@@ -925,18 +935,21 @@ impl Precompute<'_> {
                 }
                 let mut cur = u32::MAX;
                 let mut acc = [0.0f32; 3];
-                let put = |entries: &mut Vec<(u32, [f32; 48])>, q: u32, acc: [f32; 3]| {
-                    let at = match entries.iter().rposition(|(c, _)| *c == q) {
+                // Adds a segment run's track lengths, per channel, to the
+                // path's row of cell `q`, `[lm][c in chans]`.
+                let put = |cells: &mut Vec<u32>, vals: &mut Vec<f32>, q: u32, acc: [f32; 3]| {
+                    let at = match cells.iter().rposition(|&c| c == q) {
                         Some(at) => at,
                         None => {
-                            entries.push((q, [0.0; 48]));
-                            entries.len() - 1
+                            cells.push(q);
+                            vals.resize(vals.len() + width, 0.0);
+                            cells.len() - 1
                         }
                     };
-                    let row = &mut entries[at].1;
+                    let row = &mut vals[(row0 + at) * width..(row0 + at + 1) * width];
                     for (lm, yl) in y[..nb].iter().enumerate() {
-                        for &c in chans {
-                            row[lm * 3 + c] += acc[c] * *yl as f32;
+                        for (ci, &c) in chans.iter().enumerate() {
+                            row[lm * nc + ci] += acc[c] * *yl as f32;
                         }
                     }
                 };
@@ -945,7 +958,7 @@ impl Precompute<'_> {
                         let q = cells.of_voxel[idx];
                         if q != cur {
                             if cur != u32::MAX {
-                                put(&mut entries, cur, acc);
+                                put(&mut path_cells, &mut chunk_vals, cur, acc);
                             }
                             cur = q;
                             acc = [0.0; 3];
@@ -959,7 +972,7 @@ impl Precompute<'_> {
                     }
                 });
                 if cur != u32::MAX {
-                    put(&mut entries, cur, acc);
+                    put(&mut path_cells, &mut chunk_vals, cur, acc);
                 }
                 match fl {
                     Flight::Escape(exit, q) => {
@@ -992,23 +1005,18 @@ impl Precompute<'_> {
             // added to every lane of every cell it visited.
             let pc = (chunk_coef.len() / gn) as u32;
             chunk_coef.extend_from_slice(&coef);
-            for (q, row) in entries.drain(..) {
-                keys.push((q, (chunk_vals.len() / width) as u32));
+            for (k, &q) in path_cells.iter().enumerate() {
+                keys.push((q, (row0 + k) as u32));
                 chunk_paths.push(pc);
-                for lm in 0..nb {
-                    for &c in chans {
-                        chunk_vals.push(row[lm * 3 + c]);
-                    }
-                }
             }
             if chunk_coef.len() >= SHARED_CHUNK * gn {
-                flush_chunk(moments, &mut keys, &chunk_paths, &chunk_vals, &chunk_coef, &mut gathered);
+                flush_chunk(moments, &mut keys, &chunk_paths, &chunk_vals, &chunk_coef, &mut gathered, &mut vt);
                 chunk_coef.clear();
                 chunk_paths.clear();
                 chunk_vals.clear();
             }
         }
-        flush_chunk(moments, &mut keys, &chunk_paths, &chunk_vals, &chunk_coef, &mut gathered);
+        flush_chunk(moments, &mut keys, &chunk_paths, &chunk_vals, &chunk_coef, &mut gathered, &mut vt);
     }
 
     /// The shared photons of a light group: the same outputs as

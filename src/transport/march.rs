@@ -65,12 +65,14 @@ pub fn walk(vol: &BaseVolume, o: DVec3, d: DVec3, mut visit: impl FnMut(usize, f
             t_delta[a] = h / dirs[a].abs();
         }
     }
+    // Wrapped x, y indices, stepped with the unwrapped cell (no division
+    // per voxel: `rem_euclid` once here).
+    let (nxi, nyi) = (nx as i64, ny as i64);
+    let mut ix = c[0].rem_euclid(nxi);
+    let mut iy = c[1].rem_euclid(nyi);
     let mut t = 0.0;
     loop {
-        let ix = c[0].rem_euclid(nx as i64) as usize;
-        let iy = c[1].rem_euclid(ny as i64) as usize;
-        let iz = c[2] as usize;
-        let idx = (iz * ny + iy) * nx + ix;
+        let idx = (c[2] as usize * ny + iy as usize) * nx + ix as usize;
         // Next boundary along the smallest t_next.
         let a = if t_next[0] < t_next[1] {
             if t_next[0] < t_next[2] { 0 } else { 2 }
@@ -89,8 +91,28 @@ pub fn walk(vol: &BaseVolume, o: DVec3, d: DVec3, mut visit: impl FnMut(usize, f
         t = t1;
         c[a] += step[a];
         t_next[a] += t_delta[a];
-        if c[2] < 0 || c[2] >= nz as i64 {
-            return (exit, t_exit);
+        match a {
+            0 => {
+                ix += step[0];
+                if ix == nxi {
+                    ix = 0;
+                } else if ix < 0 {
+                    ix = nxi - 1;
+                }
+            }
+            1 => {
+                iy += step[1];
+                if iy == nyi {
+                    iy = 0;
+                } else if iy < 0 {
+                    iy = nyi - 1;
+                }
+            }
+            _ => {
+                if c[2] < 0 || c[2] >= nz as i64 {
+                    return (exit, t_exit);
+                }
+            }
         }
     }
 }
