@@ -198,28 +198,47 @@ fn agrees_with_the_photon_estimator_within_its_discretisation() {
         "default: bias {bc:.4} (diff {ec:.4}, own se {ac:.4}, photon se {pc:.4}); refined: bias {bf:.4} (diff {ef:.4}, own se {af:.4})"
     );
     let fc = rel_rms(&coarse.f_core, &photon.f_core);
-    // Measured: 0.079 at the defaults, 0.018 refined (exact depths, four
-    // steps a chord, 4 x 4 rays a voxel, one-voxel cells, 4 bands; f_core
-    // 0.080 and 0.040). The defaults' shared photons start from the
-    // first-scattered source with the lattice's depths, as the single
-    // scattering does, so the lattice's smearing of shadow edges enters the
-    // multiple scattering too: photons traced per light give 0.066 (below).
-    // Exact depths remove both. The bias must fall as the discretisation is
-    // refined, which is what makes the estimator converge.
-    assert!(bc < 0.09, "default-setting bias {bc}");
+    // Measured: 0.077 at the defaults, 0.018 refined (exact depths, four
+    // steps a chord, 4 x 4 rays a voxel, one-voxel cells, 4 bands). The
+    // defaults' shared photons start from the first-scattered source with
+    // the lattice's depths, as the single scattering does, so the lattice's
+    // smearing of shadow edges enters the multiple scattering too: photons
+    // traced per light give less (below). Exact depths remove both. The
+    // bias must fall as the discretisation is refined, which is what makes
+    // the estimator converge.
+    assert!(bc < 0.085, "default-setting bias {bc}");
     assert!(bf < 0.027 && bf < 0.5 * bc, "refined bias {bf} against {bc}");
     let fcf = rel_rms(&fine.f_core, &photon.f_core);
-    assert!(fc < 0.11 && fcf < 0.06 && fcf < 0.7 * fc, "f_core {fc} refined {fcf}");
+    eprintln!("f_core: default {fc:.4}, refined {fcf:.4}");
+    // f_core: measured 0.040 at the defaults and 0.039 refined: its bias
+    // was the cells' height (below), which the defaults now resolve.
+    assert!(fc < 0.06 && fcf < 0.06, "f_core {fc} refined {fcf}");
+    // The defaults before session 12 (cells two voxels tall, no further
+    // lattice levels in z): measured bias 0.079 and f_core 0.080. The cells
+    // one voxel tall halve f_core's bias: the radiance falls steeply with
+    // depth below the surface, and a cell two voxels tall averages it.
+    let old = run(
+        &vol,
+        Settings {
+            gather: GatherSettings { cell: [2, 2, 2], lattice_z: 1, ..GatherSettings::default() },
+            ..base.clone()
+        },
+    );
+    let (bo, ..) = bias(&old);
+    let fo = rel_rms(&old.f_core, &photon.f_core);
+    eprintln!("before session 12's defaults: bias {bo:.4}, f_core {fo:.4}");
+    assert!(bc < bo && fc < 0.7 * fo, "bias {bc} against {bo}, f_core {fc} against {fo}");
     // The tables' spatial means, which set a frame's brightness: weighted by
     // their size (as the relative RMS is), and the worst pair. Measured
-    // 0.075 and 25 % (the most grazing light and view, whose values are
+    // 0.072 and 29 % (the most grazing light and view, whose values are
     // small) on this deliberately hard volume (0.3 to 0.8 optical depths
-    // per voxel, steps of two voxels); 0.061 and 26 % per light.
+    // per voxel, steps of two voxels); 0.054 and 27 % per light.
     let (means, worst) = tile_means(&coarse, &photon);
     eprintln!("tile means: weighted relative RMS {means:.4}, worst {worst:.4}");
     assert!(means < 0.085 && worst < 0.35, "tile means {means}, worst {worst}");
     // Photons per light (`shared: false`) start from the exact first
-    // collision: measured 0.066, tile means 0.061 (the bounds were set at
+    // collision: measured 0.059, tile means 0.054 (0.066 and 0.061 with the
+    // cells two voxels tall; the bounds were set at
     // 0.054 and 0.048, before the cells counted their scattering voxels
     // only).
     let per_light =
@@ -360,6 +379,8 @@ fn bad_gather_settings_are_refused_with_the_field_named() {
         (GatherSettings { bands: 5, ..g.clone() }, "bands"),
         (GatherSettings { cell: [1, 0, 1], ..g.clone() }, "cell"),
         (GatherSettings { lattice: 9, ..g.clone() }, "lattice"),
+        (GatherSettings { lattice_z: 0, ..g.clone() }, "lattice_z"),
+        (GatherSettings { lattice_z: 9, ..g.clone() }, "lattice_z"),
         (GatherSettings { chord_steps: 0, ..g.clone() }, "chord_steps"),
         (GatherSettings { chord_steps: 17, ..g.clone() }, "chord_steps"),
         (GatherSettings { batches: 1, ..g.clone() }, "batches"),

@@ -52,8 +52,8 @@ pub struct Args {
     #[arg(long, default_value_t = 8)]
     pub lights: usize,
     /// Photons per light direction (and for the core pass). Default: 16000
-    /// for the gather estimator (about 1 % relative noise at the paper's
-    /// resolution), 4000 for the photon estimator.
+    /// for the gather estimator (just under 1 % relative noise at the
+    /// paper's resolution), 4000 for the photon estimator.
     #[arg(long)]
     pub photons: Option<u64>,
     /// Light directions per work unit sharing photons (multiple importance sampling).
@@ -98,12 +98,16 @@ pub struct GatherArgs {
     #[arg(long, default_value_t = GatherSettings::default().bands)]
     pub bands: usize,
     /// Gather estimator: voxels per tally cell, x,y,z.
-    #[arg(long, value_delimiter = ',', default_value = "2,2,2")]
+    #[arg(long, value_delimiter = ',', default_value = "2,2,1")]
     pub cell: Vec<usize>,
     /// Gather estimator: lattice points per voxel side for the optical depth
     /// towards each light (0: exact voxel walks from every point, slow).
     #[arg(long, default_value_t = GatherSettings::default().lattice)]
     pub lattice: usize,
+    /// Gather estimator: further lattice levels in z per lattice spacing
+    /// (resolves the near-horizontal shadow surfaces of grazing lights).
+    #[arg(long, default_value_t = GatherSettings::default().lattice_z)]
+    pub lattice_z: usize,
     /// Gather estimator: steps per voxel chord of a view ray, between which
     /// the optical depth towards a light is taken linear.
     #[arg(long, default_value_t = GatherSettings::default().chord_steps)]
@@ -129,6 +133,7 @@ impl GatherArgs {
             bands: self.bands,
             cell,
             lattice: self.lattice,
+            lattice_z: self.lattice_z,
             chord_steps: self.chord_steps,
             batches: self.gather_batches,
             shared: !self.per_light_photons,

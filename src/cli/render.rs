@@ -6,7 +6,7 @@
 //! needs and the document may not hold precomputed is made on the way:
 //! - `material`: a material asset (`{"asset": "m.srtfmat"}`) is used as is;
 //!   a base volume (preset or file) is precomputed first at `--photons`
-//!   per light by the default (gather) estimator: about 25 s at the paper's
+//!   per light by the default (gather) estimator: about 40 s at the paper's
 //!   resolution on two cores;
 //! - `object`: an object asset is used as is; a built-in or a mesh file is
 //!   precomputed over the document's core (seconds); the slab becomes the

@@ -74,11 +74,11 @@ const DEMO_MARKER: &str = "demo-seeded";
 
 /// The demo's transport budgets, both by the default (gather) estimator
 /// with shared photons: a quick preview (32 x 32 texels, 6 x 6 directions,
-/// 8000 photons per light: about 9 s alone on two cores, 1.4 % relative
+/// 8000 photons per light: about 13 s alone on two cores, 1.6 % relative
 /// noise, so a translucent object shows within a minute of the first start
 /// on loaded cores), then the paper's resolution at the precompute's
 /// defaults (64 x 64 texels, 8 x 8 directions, 16 000 photons per light:
-/// about 25 s, 0.84 % noise; BENCHMARKS.md).
+/// about 38 s, 0.97 % noise; BENCHMARKS.md).
 fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
     let d = srtf::transport::Settings::default();
     let quick = srtf::transport::Settings {

@@ -10,8 +10,12 @@
 //!
 //! - **Single scattering, deterministically.** For each light, the optical
 //!   depth towards the light `tau_l` is computed exactly (a voxel walk) at
-//!   the corners of a lattice (`lattice` points per voxel side) and
-//!   interpolated trilinearly. Each texel's view rays (`texel_samples^2` at
+//!   the corners of a lattice (`lattice` points per voxel side, and
+//!   `lattice_z` times as many levels in z: under a grazing light the
+//!   shadow surfaces that mesostructure casts lie near horizontal, so the
+//!   depth varies fastest in z; on the jade preset two levels a voxel gave
+//!   what `lattice: 2` does, at a quarter of its walks) and interpolated
+//!   trilinearly. Each texel's view rays (`texel_samples^2` at
 //!   the centres of a regular grid over its footprint: the box filter of
 //!   PHYSICS.md by the midpoint rule) are walked voxel by voxel; each voxel
 //!   chord is cut into `chord_steps` segments, on a segment of length `s`
@@ -39,7 +43,10 @@
 //!   medium), and is gathered along the same view rays with the exact
 //!   transmittance. Band truncation errs by about `g^bands` of the
 //!   scattered source; the cell average errs by the radiance's curvature
-//!   over a cell; both shrink with their parameter.
+//!   over a cell; both shrink with their parameter. The default cells are
+//!   2 x 2 voxels wide and one tall: the radiance falls steeply with depth
+//!   below the surface, and cells two voxels tall had `f_core` about 2.8 %
+//!   too bright on average on the jade preset (0.75 % with one voxel).
 //! - **Shared photons** (`shared`, the default). A light group's paths are
 //!   shared by all its lights: each starts at a first scattering drawn from
 //!   the group's summed first-scattered source (per voxel, stratified over
@@ -97,6 +104,14 @@ pub struct GatherSettings {
     /// 0: no lattice, a voxel walk towards every light from every point
     /// (exact, and some 30x slower on the jade preset).
     pub lattice: usize,
+    /// Further lattice levels per lattice spacing in z (1: as in x and y).
+    /// The depth towards a light varies fastest across the shadow surfaces
+    /// that mesostructure casts, which lie near horizontal for grazing
+    /// lights; levels in z resolve them at the cost of walks alone (the
+    /// lookup is the same). Absent in files written before it existed,
+    /// which used 1.
+    #[serde(default = "one")]
+    pub lattice_z: usize,
     /// Steps per voxel chord of a view ray: the optical depth towards the
     /// light is taken linear between steps (1: between the chord's ends).
     pub chord_steps: usize,
@@ -108,13 +123,18 @@ pub struct GatherSettings {
     pub shared: bool,
 }
 
+fn one() -> usize {
+    1
+}
+
 impl Default for GatherSettings {
     fn default() -> GatherSettings {
         GatherSettings {
             texel_samples: 1,
             bands: 3,
-            cell: [2, 2, 2],
+            cell: [2, 2, 1],
             lattice: 1,
+            lattice_z: 2,
             chord_steps: 1,
             batches: 4,
             shared: true,
@@ -138,6 +158,9 @@ impl GatherSettings {
         if self.lattice > 4 {
             return bad("gather.lattice must be within 0..=4 (0: exact walks)");
         }
+        if !(1..=8).contains(&self.lattice_z) {
+            return bad("gather.lattice_z must be within 1..=8");
+        }
         if !(1..=16).contains(&self.chord_steps) {
             return bad("gather.chord_steps must be within 1..=16");
         }
@@ -158,7 +181,8 @@ pub fn memory_floats(dims: [usize; 3], s: &super::Settings) -> u64 {
     let lanes = 3 * s.light_group as u64;
     let moments = cells * g.batches as u64 * (g.bands * g.bands + g.bands) as u64 * lanes;
     let r = g.lattice as u64;
-    let lattice = if r == 0 { 0 } else { dims[0] as u64 * r * dims[1] as u64 * r * (dims[2] as u64 * r + 1) * lanes };
+    let rz = r * g.lattice_z as u64;
+    let lattice = if r == 0 { 0 } else { dims[0] as u64 * r * dims[1] as u64 * r * (dims[2] as u64 * rz + 1) * lanes };
     // Shared photons: each piece of a batch tallies all lanes privately.
     let pieces = if g.shared { SHARED_PIECES * cells * (g.bands * g.bands) as u64 * lanes } else { 0 };
     moments + lattice + pieces
@@ -250,7 +274,9 @@ fn depths(vol: &BaseVolume, o: DVec3, lights: &[DVec3], out: &mut [f32]) {
             for c in 0..3 {
                 t[c] += s[c] as f64 * (t1 - t0);
             }
-            t[0].min(t[1]).min(t[2]) < TAU_STOP
+            // (Any channel below the cut: the same as their minimum, without
+            // the NaN-aware `min`s on the walk's critical path.)
+            t[0] < TAU_STOP || t[1] < TAU_STOP || t[2] < TAU_STOP
         });
         for c in 0..3 {
             out[c * gn + l] = t[c].min(TAU_STOP * 2.0) as f32;
@@ -282,27 +308,32 @@ impl Depth<'_> {
 struct Lattice {
     dims: [usize; 3],
     lanes: usize,
-    /// Lattice spacing, mm.
+    /// Lattice spacing in x and y, mm.
     step: f64,
+    /// Lattice spacing in z, mm.
+    step_z: f64,
     tau: Vec<f32>,
 }
 
 impl Lattice {
-    fn new(vol: &BaseVolume, lights: &[DVec3], r: usize) -> Lattice {
+    /// `r` points per voxel side in x and y, `r * z` in z.
+    fn new(vol: &BaseVolume, lights: &[DVec3], r: usize, z: usize) -> Lattice {
+        let rz = r * z;
         let [nx, ny, nz] = vol.dims;
-        let dims = [nx * r, ny * r, nz * r + 1];
+        let dims = [nx * r, ny * r, nz * rz + 1];
         let gn = lights.len();
         let lanes = 3 * gn;
         let step = vol.voxel_size / r as f64;
+        let step_z = vol.voxel_size / rz as f64;
         let mut tau = vec![0.0f32; dims[0] * dims[1] * dims[2] * lanes];
         tau.par_chunks_mut(lanes).enumerate().for_each(|(p, row)| {
             let i = p % dims[0];
             let j = (p / dims[0]) % dims[1];
             let k = p / (dims[0] * dims[1]);
-            let o = DVec3::new(i as f64 * step, j as f64 * step, k as f64 * step);
+            let o = DVec3::new(i as f64 * step, j as f64 * step, k as f64 * step_z);
             depths(vol, o, lights, row);
         });
-        Lattice { dims, lanes, step, tau }
+        Lattice { dims, lanes, step, step_z, tau }
     }
 
     /// Trilinear interpolation of every lane at `p` (unwrapped x, y);
@@ -313,7 +344,7 @@ impl Lattice {
         let [dx, dy, dz] = self.dims;
         let fx = p.x / self.step;
         let fy = p.y / self.step;
-        let fz = (p.z / self.step).clamp(0.0, (dz - 1) as f64);
+        let fz = (p.z / self.step_z).clamp(0.0, (dz - 1) as f64);
         let (x0, y0) = (fx.floor(), fy.floor());
         let z0 = fz.floor().min((dz - 2) as f64);
         let (tx, ty, tz) = ((fx - x0) as f32, (fy - y0) as f32, (fz - z0) as f32);
@@ -1323,7 +1354,7 @@ impl Precompute<'_> {
         let t0 = std::time::Instant::now();
         let depth = match self.settings.gather.lattice {
             0 => Depth::Exact { vol: self.vol, lights: &lights },
-            r => Depth::Lattice(Lattice::new(self.vol, &lights, r)),
+            r => Depth::Lattice(Lattice::new(self.vol, &lights, r, self.settings.gather.lattice_z)),
         };
         let t1 = std::time::Instant::now();
         let (moments, down, events) = if self.settings.gather.shared {
@@ -1461,8 +1492,8 @@ mod lattice_tests {
         let hemi = crate::hemisphere::Hemisphere::new(4);
         let lights: Vec<DVec3> = (0..16).map(|l| hemi.direction(l)).collect();
         let mut errs = vec![];
-        for r in [1usize, 2, 4] {
-            let lat = Lattice::new(&vol, &lights, r);
+        for (r, z) in [(1usize, 1usize), (2, 1), (4, 1), (1, 2), (1, 4)] {
+            let lat = Lattice::new(&vol, &lights, r, z);
             let mut rng = Stream::new(5, 5, 5);
             let mut out = vec![0.0f32; 48];
             let (mut num, mut den) = (0.0f64, 0.0f64);
@@ -1481,8 +1512,15 @@ mod lattice_tests {
             }
             errs.push((num / den).sqrt());
         }
+        eprintln!("lattice transmittance errors (r, z) = (1,1) (2,1) (4,1) (1,2) (1,4): {errs:?}");
         // Measured 0.152, 0.089, 0.052: ratios 0.58 per halving.
         assert!(errs[0] < 0.2, "{errs:?}");
         assert!(errs[1] < 0.7 * errs[0] && errs[2] < 0.7 * errs[1], "{errs:?}");
+        // Levels in z alone: measured 0.137 and 0.126. Less than refining
+        // all three axes here, where the steps are lateral and the points
+        // uniform; on the jade preset, whose shadow surfaces under grazing
+        // lights lie near horizontal, two levels gave as much as `lattice:
+        // 2` (BENCHMARKS.md). A level misplaced in z would raise the error.
+        assert!(errs[3] < 0.95 * errs[0] && errs[4] < 0.95 * errs[3], "{errs:?}");
     }
 }

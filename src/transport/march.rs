@@ -66,22 +66,24 @@ pub fn walk(vol: &BaseVolume, o: DVec3, d: DVec3, mut visit: impl FnMut(usize, f
         }
     }
     // Wrapped x, y indices, stepped with the unwrapped cell (no division
-    // per voxel: `rem_euclid` once here).
-    let (nxi, nyi) = (nx as i64, ny as i64);
+    // per voxel: `rem_euclid` once here). The axis of each step is chosen
+    // by selects rather than branches: it changes unpredictably from step to
+    // step, and a mispredicted branch costs more than the step itself.
+    let (nxi, nyi, nzi) = (nx as i64, ny as i64, nz as i64);
     let mut ix = c[0].rem_euclid(nxi);
     let mut iy = c[1].rem_euclid(nyi);
+    let mut iz = c[2];
+    let [mut tnx, mut tny, mut tnz] = t_next;
+    let [tdx, tdy, tdz] = t_delta;
     let mut t = 0.0;
     loop {
-        let idx = (c[2] as usize * ny + iy as usize) * nx + ix as usize;
-        // Next boundary along the smallest t_next.
-        let a = if t_next[0] < t_next[1] {
-            if t_next[0] < t_next[2] { 0 } else { 2 }
-        } else if t_next[1] < t_next[2] {
-            1
-        } else {
-            2
-        };
-        let t1 = t_next[a].min(t_exit);
+        let idx = (iz as usize * ny + iy as usize) * nx + ix as usize;
+        // Next boundary along the smallest t_next (x before y before z on ties
+        // as `x < y`, `min(x, y) < z` decide).
+        let xy = tnx < tny;
+        let txy = if xy { tnx } else { tny };
+        let az = !(txy < tnz);
+        let t1 = (if az { tnz } else { txy }).min(t_exit);
         if !visit(idx, t, t1) {
             return (Exit::Stopped, t1);
         }
@@ -89,30 +91,19 @@ pub fn walk(vol: &BaseVolume, o: DVec3, d: DVec3, mut visit: impl FnMut(usize, f
             return (exit, t_exit);
         }
         t = t1;
-        c[a] += step[a];
-        t_next[a] += t_delta[a];
-        match a {
-            0 => {
-                ix += step[0];
-                if ix == nxi {
-                    ix = 0;
-                } else if ix < 0 {
-                    ix = nxi - 1;
-                }
-            }
-            1 => {
-                iy += step[1];
-                if iy == nyi {
-                    iy = 0;
-                } else if iy < 0 {
-                    iy = nyi - 1;
-                }
-            }
-            _ => {
-                if c[2] < 0 || c[2] >= nz as i64 {
-                    return (exit, t_exit);
-                }
-            }
+        let (ax, ay) = (!az & xy, !az & !xy);
+        ix += if ax { step[0] } else { 0 };
+        iy += if ay { step[1] } else { 0 };
+        iz += if az { step[2] } else { 0 };
+        tnx = if ax { tnx + tdx } else { tnx };
+        tny = if ay { tny + tdy } else { tny };
+        tnz = if az { tnz + tdz } else { tnz };
+        ix = if ix == nxi { 0 } else { ix };
+        ix = if ix < 0 { nxi - 1 } else { ix };
+        iy = if iy == nyi { 0 } else { iy };
+        iy = if iy < 0 { nyi - 1 } else { iy };
+        if iz < 0 || iz >= nzi {
+            return (exit, t_exit);
         }
     }
 }

@@ -33,13 +33,13 @@
 //! is the reference the other one is measured against. The [`gather`]
 //! estimator (`Estimator::Gather`, the default) computes single scattering
 //! deterministically and shares photon-tallied angular moments across
-//! texels: on the jade preset at the paper's resolution 0.84 % relative noise
-//! in 25 s on two cores where this one reaches about 50 %, with a
-//! discretisation bias (about 5 % RMS per entry there, about 1 % in rendered
-//! frames) that falls as its parameters are refined and is measured against
-//! this one (BENCHMARKS.md). Both estimators' errors go to zero as their
-//! parameters grow, and each value's standard error comes from independent
-//! batches of photons.
+//! texels: on the jade preset at the paper's resolution 0.97 % relative
+//! noise in about 38 s on two cores where this one reaches about 50 % in
+//! 30 s, with a discretisation bias (about 3 % RMS per entry there, under
+//! 1 % in rendered frames) that falls as its parameters are refined and is
+//! measured against this one (BENCHMARKS.md). Both estimators' errors go to
+//! zero as their parameters grow, and each value's standard error comes
+//! from independent batches of photons.
 //!
 //! # Work units and determinism
 //! The unit of work is one group of light directions (one light with
@@ -126,7 +126,7 @@ pub enum Estimator {
 
 /// The default photons per light of each estimator: the gather estimator's
 /// reaches 1 % relative noise on the jade preset at the paper's resolution
-/// (0.84 %, about 25 s on two cores); the photon estimator's is a few
+/// (0.97 %, about 38 s on two cores); the photon estimator's is a few
 /// minutes' work there (about 20 % noise), since it needs some 1e6 photons
 /// per light for 1 %.
 pub fn default_photons(estimator: Estimator) -> u64 {
