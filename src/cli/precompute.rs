@@ -104,7 +104,7 @@ pub struct GatherArgs {
     /// towards each light (0: exact voxel walks from every point, slow).
     #[arg(long, default_value_t = GatherSettings::default().lattice)]
     pub lattice: usize,
-    /// Gather estimator: further lattice levels in z per lattice spacing
+    /// Gather estimator: lattice levels in z per lattice spacing in x and y
     /// (resolves the near-horizontal shadow surfaces of grazing lights).
     #[arg(long, default_value_t = GatherSettings::default().lattice_z)]
     pub lattice_z: usize,

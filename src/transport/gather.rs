@@ -104,7 +104,8 @@ pub struct GatherSettings {
     /// 0: no lattice, a voxel walk towards every light from every point
     /// (exact, and some 30x slower on the jade preset).
     pub lattice: usize,
-    /// Further lattice levels per lattice spacing in z (1: as in x and y).
+    /// Lattice levels in z per lattice spacing in x and y (1: the same
+    /// spacing in all three; 2: twice as many levels in z).
     /// The depth towards a light varies fastest across the shadow surfaces
     /// that mesostructure casts, which lie near horizontal for grazing
     /// lights; levels in z resolve them at the cost of walks alone (the
