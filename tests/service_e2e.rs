@@ -169,9 +169,17 @@ async fn cancel_and_queue_limits() {
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let (st, b) =
-        post_json(http, &srv.url("/v1/materials"), &json!({"volume": vid, "settings": tiny_settings()})).await;
+    // The queued job names the photon estimator and no photons: it gets the
+    // photon estimator's default (4000), not the gather's (16000), as
+    // `srtf precompute` does.
+    let mut sb = tiny_settings();
+    sb.as_object_mut().unwrap().remove("photons");
+    sb["estimator"] = json!("photon");
+    let (st, b) = post_json(http, &srv.url("/v1/materials"), &json!({"volume": vid, "settings": sb})).await;
     assert_eq!(st, 202, "{b}");
+    let photons = find(&b["job"]["inputs"], "photons");
+    assert_eq!(photons, Some(json!(srtf::transport::default_photons(srtf::transport::Estimator::Photon))), "{b}");
+    assert_ne!(photons, Some(json!(srtf::transport::Settings::default().photons)));
     let b = b["job"]["id"].as_str().unwrap().to_string();
     let mut s3 = tiny_settings();
     s3["seed"] = json!(2);
@@ -193,4 +201,13 @@ async fn cancel_and_queue_limits() {
     let (st, p) = post_json(http, &srv.url(&format!("/v1/jobs/{a}/cancel")), &json!({})).await;
     assert_eq!((st, p["code"].as_str()), (409, Some("job_ended")));
     srv.stop().await;
+}
+
+/// The first value under key `k` anywhere in `v`.
+fn find(v: &serde_json::Value, k: &str) -> Option<serde_json::Value> {
+    match v {
+        serde_json::Value::Object(m) => m.get(k).cloned().or_else(|| m.values().find_map(|x| find(x, k))),
+        serde_json::Value::Array(a) => a.iter().find_map(|x| find(x, k)),
+        _ => None,
+    }
 }
