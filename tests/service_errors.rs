@@ -241,6 +241,13 @@ async fn bad_inputs_get_problem_documents() {
         let r = rb.body(c.body.clone()).send().await.unwrap();
         let st = r.status().as_u16();
         let ct = r.headers().get("content-type").and_then(|v| v.to_str().ok()).unwrap_or("").to_string();
+        // A refused body was not read to its end: the connection must not be
+        // reused, or the next request on it fails (seen in CI as an
+        // incomplete message on the case after this one).
+        let closes = r.headers().get("connection").is_some_and(|v| v.as_bytes().eq_ignore_ascii_case(b"close"));
+        if st == 413 && !closes {
+            failures.push(format!("{}: a 413 without `connection: close`", c.name));
+        }
         let p: Value = r.json().await.unwrap_or(Value::Null);
         let ok = st == c.status
             && ct == "application/problem+json"

@@ -307,6 +307,12 @@ async fn observe(State(s): State<Arc<AppState>>, req: Request, next: Next) -> Re
     let route = req.extensions().get::<MatchedPath>().map_or("unmatched", |m| m.as_str()).to_string();
     let method = req.method().clone();
     let uri = req.uri().path().to_string();
+    let big_body = req.headers().contains_key(axum::http::header::TRANSFER_ENCODING)
+        || req
+            .headers()
+            .get(axum::http::header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
+            .is_some_and(|n| n > 64 * 1024);
     let t0 = Instant::now();
     let span = tracing::info_span!("request", id = %id, method = %method, path = %uri);
     let mut resp = tracing::Instrument::instrument(next.run(req), span.clone()).await;
@@ -315,6 +321,15 @@ async fn observe(State(s): State<Arc<AppState>>, req: Request, next: Next) -> Re
     tracing::info!(parent: &span, status, ms = t0.elapsed().as_secs_f64() * 1e3, "request");
     if let Ok(v) = HeaderValue::from_str(&id) {
         resp.headers_mut().insert("x-request-id", v);
+    }
+    // A body refused for its size, or a large one refused before it was read
+    // (authentication, overload), is not read to its end, so the connection
+    // cannot carry another request: say so, and a client will not reuse it
+    // (a reused one fails with an incomplete message).
+    if resp.status() == StatusCode::PAYLOAD_TOO_LARGE
+        || (resp.status().is_client_error() || resp.status().is_server_error()) && big_body
+    {
+        resp.headers_mut().insert(axum::http::header::CONNECTION, HeaderValue::from_static("close"));
     }
     resp.into_response()
 }
