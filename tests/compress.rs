@@ -258,6 +258,21 @@ fn quantisation_error_is_within_its_bound() {
                 assert!(e <= bound, "{f:?} map {m} value {i}: error {e} over bound {bound}");
             }
         }
+        // f16 maps whose largest magnitude is within [2^-14, 2^14] are
+        // stored plain (all of these, 6e-4 to 60, and the zero map), others
+        // normalised (the same maps times 1e-3 or 1e6).
+        if f == Format::F16 {
+            for m in 0..shape.maps() {
+                let big = logical[m * len..(m + 1) * len].iter().fold(0.0f32, |a, x| a.max(x.abs()));
+                let plain = (1.0 / 16384.0..=16384.0).contains(&big) || big == 0.0;
+                assert_eq!((p.scale[m] == 1.0 && p.offset[m] == 0.0), plain, "map {m}: largest {big}");
+            }
+            let tiny: Vec<f32> = logical.iter().map(|x| x * 1e-3).collect();
+            let huge: Vec<f32> = logical.iter().map(|x| x * 1e6).collect();
+            assert!(!Packed::quantise(f, shape, &tiny).is_plain());
+            assert!(!Packed::quantise(f, shape, &huge).is_plain());
+        }
+        assert_eq!(p.is_plain(), matches!(f, Format::F16 | Format::F32), "{f:?}");
         // The texels hold exactly the lanes the shape says, padding zero.
         assert_eq!(p.texels.len(), shape.layers() * len * 4 * f.bytes());
         let q = Packed::from_texels(f, shape, p.texels.clone(), &p.params()).unwrap();
@@ -278,6 +293,21 @@ fn quantisation_error_is_within_its_bound() {
         assert!(comp.rel_rms <= comp.rel_rms_unquantised + added + 1e-6, "{comp:?}");
         assert!(comp.rel_rms >= comp.rel_rms_unquantised - added - 1e-6, "{comp:?}");
     }
+    // The default's per-pixel arrays are plain f16 (no parameters for the
+    // renderer to load), within the tolerance; the shell SH is the smallest
+    // format that meets it, as `Smallest` picks for every array.
+    let small =
+        compress(t, None, &Options { quant: Quant::Smallest { tolerance: tol }, ..Options::default() }).unwrap();
+    for p in [&c.maps, &c.weights, &c.core] {
+        assert!(p.format == Format::F16 && p.is_plain(), "{:?} {:?}", p.format, p.shape);
+    }
+    assert_eq!(c.sh, small.sh);
+    for a in small.report.local.arrays.iter().chain(&small.report.core.arrays) {
+        assert!(a.quantisation_rel_rms <= tol, "{}: {}", a.name, a.quantisation_rel_rms);
+    }
+    // The smallest formats are smaller, and here less exact.
+    assert!(small.maps.texels.len() < c.maps.texels.len());
+    assert!(small.report.core.rel_rms > c.report.core.rel_rms);
     // Unorm8 everywhere is measurably worse than f32 everywhere.
     let c8 = compress(t, None, &Options { quant: Quant::Fixed(Format::Unorm8), ..Options::default() }).unwrap();
     let c32 = compress(t, None, &Options { quant: Quant::Fixed(Format::F32), ..Options::default() }).unwrap();
@@ -836,6 +866,9 @@ fn frame_cost_of_compression() {
         (16, auto, stacked),
         (24, auto, stacked),
         (8, Quant::Fixed(Format::F32), stacked),
+        // The fewest bytes: unorm8 with per-view parameters where the
+        // default stores plain f16.
+        (8, Quant::Smallest { tolerance: 0.005 }, stacked),
         // The other channel layouts at the default k (their weights or
         // maps carry one channel where the default's carry three).
         (8, auto, Channels::Joint),

@@ -13,7 +13,7 @@
 use std::sync::OnceLock;
 
 use glam::DVec3;
-use srtf::compress::{Channels, Compressed, Format, Options, Quant, Rank, compress};
+use srtf::compress::{Channels, Compressed, Format, Options, Packed, Quant, Rank, compress};
 use srtf::envmap::{EnvSettings, EnvSh, SkyPatch, project, synthetic_sky};
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::image_io::Image;
@@ -140,6 +140,7 @@ fn local_mode_matches_the_cpu_in_every_format() {
     let Some(gpu) = gpu() else { return };
     for quant in [
         Quant::Auto { tolerance: 0.005 },
+        Quant::Smallest { tolerance: 0.005 },
         Quant::Fixed(Format::Unorm8),
         Quant::Fixed(Format::Unorm16),
         Quant::Fixed(Format::F16),
@@ -154,6 +155,44 @@ fn local_mode_matches_the_cpu_in_every_format() {
         // fit the uniform buffers in one- and two-word formats, and f32
         // takes the storage-buffer path; both are checked.
         assert_eq!(c.weights_uniform, quant != Quant::Fixed(Format::F32), "{quant:?}");
+    }
+}
+
+/// f16 arrays are stored plain (scale 1, offset 0) when their magnitudes
+/// allow, and the shader then skips their parameters; out of that range
+/// they are normalised, and it must read them. The maps scaled up by 2^24
+/// and the weights down by as much (the same shell) take the normalised
+/// path, then the core scaled up by 2^24 (a frame of the core alone, in
+/// effect); the other arrays stay plain.
+#[test]
+fn plain_and_normalised_f16_arrays_match_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let plain = compressed(Quant::Fixed(Format::F16));
+    assert!(plain.maps.is_plain() && plain.weights.is_plain() && plain.core.is_plain() && plain.sh.is_plain());
+    let s = (1u32 << 24) as f32;
+    let rescale = |p: &Packed, f: f32| {
+        let v: Vec<f32> = p.values.iter().map(|x| x * f).collect();
+        Packed::quantise(Format::F16, p.shape, &v)
+    };
+    let mut shell = plain.clone();
+    shell.maps = rescale(&plain.maps, s);
+    shell.weights = rescale(&plain.weights, 1.0 / s);
+    assert!(!shell.maps.is_plain() && !shell.weights.is_plain());
+    let mut core = plain.clone();
+    core.core = rescale(&plain.core, s);
+    assert!(!core.core.is_plain());
+    for (name, m) in [("normalised maps and weights", shell), ("normalised core", core)] {
+        for environment_mode in [false, true] {
+            let mut params = FrameParams::local(camera(), 160, 120, sun());
+            params.shadows = false;
+            if environment_mode {
+                params.mode = Mode::Environment;
+                params.lights.clear();
+                params.environment = Some(environment());
+            }
+            let c = compare(&gpu, m.clone(), params);
+            check(&format!("{name}, environment {environment_mode}"), &c);
+        }
     }
 }
 

@@ -127,6 +127,16 @@ override VIEW_BLOCK: u32 = 1u;
 override PARAMS_UNIFORM: bool = false;
 // Whether the weights' codes are in `weights_u*`.
 override WEIGHTS_UNIFORM: bool = false;
+// Bit a set: every value of array a (0 maps, 1 weights, 2 shell SH, 3 core)
+// is its decoded code (an f16 or f32 array with scale 1 and offset 0), so
+// its scales and offsets are not loaded: they are per view, and a load
+// whose index differs between lanes is a gather (the parameters were about
+// 16 % of a local frame).
+override PARAMS_IDENTITY: u32 = 0u;
+
+fn identity(a: u32) -> bool {
+    return ((PARAMS_IDENTITY >> a) & 1u) == 1u;
+}
 
 fn nearest(l: Lookup) -> Lookup {
     let best = best_corner(l.weights);
@@ -380,6 +390,9 @@ fn offsets(base: u32, layer: u32) -> vec4<f32> {
 // texel `t0`, RGB (one layer per view).
 fn core_at(t0: u32, corner: u32, v: u32) -> vec3<f32> {
     let code = tap_layer(FMT_CORE, t0, corner * words(FMT_CORE));
+    if identity(3u) {
+        return code.xyz;
+    }
     return (offsets(PARAMS_CORE, v) + scales(PARAMS_CORE, v) * code).xyz;
 }
 
@@ -416,6 +429,9 @@ fn weight_layer(v: u32, p: u32, slot: u32, ls: Lookup, wsum: f32) -> vec4<f32> {
             + ls.weights.z * fetch_weight(v, p, slot, ls.samples.z)
             + ls.weights.w * fetch_weight(v, p, slot, ls.samples.w);
     }
+    if identity(1u) {
+        return acc;
+    }
     return offsets(PARAMS_WEIGHTS, v * wl + q) * wsum + scales(PARAMS_WEIGHTS, v * wl + q) * acc;
 }
 
@@ -428,6 +444,9 @@ fn map_layer(g: u32, q: u32, t0: u32, corner: u32) -> vec4<f32> {
     }
     let wm = words(FMT_MAPS);
     let code = tap_layer(FMT_MAPS, t0, 4u * words(FMT_CORE) + (corner * ml + q) * wm);
+    if identity(0u) {
+        return code;
+    }
     return offsets(PARAMS_MAPS, g * ml + q) + scales(PARAMS_MAPS, g * ml + q) * code;
 }
 
@@ -470,6 +489,9 @@ fn sh_layer(v: u32, q: u32, texel: u32) -> vec4<f32> {
         return vec4<f32>(0.0);
     }
     let code = fetch(2u, v, texel, q);
+    if identity(2u) {
+        return code;
+    }
     return offsets(PARAMS_SH, v * sl + q) + scales(PARAMS_SH, v * sl + q) * code;
 }
 

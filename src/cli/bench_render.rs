@@ -49,9 +49,10 @@ pub struct Args {
     /// stream's frames differ; a benchmark of one repeated frame may hide costs).
     #[arg(long, default_value_t = 0.0)]
     pub orbit_deg: f64,
-    /// Variants to run (comma-separated): auto, nearest-views,
-    /// nearest-views-lights, f32, joint (the default compression with
-    /// `Channels::Joint`).
+    /// Variants to run (comma-separated): auto (the default compression),
+    /// nearest-views, nearest-views-lights, smallest (`Quant::Smallest`:
+    /// unorm8 with per-view parameters where the default has plain f16),
+    /// f16, f32, joint (the default compression with `Channels::Joint`).
     #[arg(long, value_delimiter = ',', default_value = "auto,nearest-views,nearest-views-lights,f32")]
     pub variants: Vec<String>,
     /// Modes to run (comma-separated): shadows, local, environment.
@@ -129,6 +130,24 @@ pub fn run(a: Args) -> Result<()> {
             "joint" => (
                 "auto, joint channels",
                 compress(&tables, Some(&material_id), &Options { channels: Channels::Joint, ..Options::default() })?,
+            ),
+            // The fewest bytes: the per-pixel arrays in unorm8 with per-view
+            // scales and offsets, where the default stores them as plain f16.
+            "smallest" => (
+                "smallest",
+                compress(
+                    &tables,
+                    Some(&material_id),
+                    &Options { quant: Quant::Smallest { tolerance: 0.005 }, ..Options::default() },
+                )?,
+            ),
+            "f16" => (
+                "f16",
+                compress(
+                    &tables,
+                    Some(&material_id),
+                    &Options { quant: Quant::Fixed(Format::F16), ..Options::default() },
+                )?,
             ),
             "f32" => (
                 "f32",

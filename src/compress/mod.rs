@@ -66,8 +66,12 @@
 //!   fewer map bytes. A shared basis makes view interpolation cost weights,
 //!   not fetches; its error is the price.
 //! - Quantisation: unorm8 maps and weights add 0.07-0.2 % on converged
-//!   tables and are chosen by [`Quant::Auto`] at its default tolerance;
-//!   noisy tables (spiky maps widen each map's range) get unorm16.
+//!   tables and are what [`Quant::Smallest`] picks at the default
+//!   tolerance; noisy tables (spiky maps widen each map's range) get
+//!   unorm16. The default, [`Quant::Auto`], stores the maps, weights and
+//!   core as plain f16 instead (more exact, twice their bytes, no per-view
+//!   parameters for the renderer to load) and the shell SH as `Smallest`
+//!   does.
 //! - Environment: 4 bands leave 17 % over the sphere (11.6 % at the light
 //!   samples above the horizon) on jade, against 8.8 % for the clamped
 //!   cosine alone: the band count, not the storage, limits this component.
@@ -167,12 +171,24 @@ pub enum Projection {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Quant {
+    /// As [`Quant::Smallest`], except for the three arrays the local mode
+    /// reads at every pixel under per-view scales and offsets (eigen-maps,
+    /// weights, core): those are f16 stored as they are (scale 1, offset 0,
+    /// see [`quant`]) whenever that is within `tolerance`, so that the
+    /// renderer loads no parameters for them. On lavapipe that makes a local
+    /// frame about 10 % cheaper, for twice those arrays' bytes (a few MB; the
+    /// environment shell's SH, most of the bytes, keeps the smallest
+    /// format). BENCHMARKS.md, "Frame time", has the figures.
+    Auto {
+        /// Added relative RMS error allowed per array (e.g. 0.005).
+        tolerance: f64,
+    },
     /// Per array, the smallest format (unorm8, then the better of unorm16
     /// and f16, then f32) whose quantisation adds at most `tolerance` of
     /// relative RMS error to its component (against the unquantised
     /// component; eigen-maps are judged with f32 weights, weights with the
-    /// chosen maps).
-    Auto {
+    /// chosen maps): the fewest bytes.
+    Smallest {
         /// Added relative RMS error allowed per array (e.g. 0.005).
         tolerance: f64,
     },
@@ -233,7 +249,7 @@ impl Options {
         if self.bands == 0 || self.bands > sh::MAX_BANDS {
             return Err(CompressError::Option(format!("bands {} must be 1 to {}", self.bands, sh::MAX_BANDS)));
         }
-        if let Quant::Auto { tolerance } = self.quant
+        if let Quant::Auto { tolerance } | Quant::Smallest { tolerance } = self.quant
             && !(tolerance.is_finite() && tolerance >= 0.0)
         {
             return Err(CompressError::Option(format!("quantisation tolerance {tolerance} must be finite and >= 0")));
@@ -392,16 +408,31 @@ fn rel(num: [f64; 3], den: [f64; 3]) -> (f64, [f64; 3]) {
 }
 
 /// Picks a format for one array by `quant`; `added` measures the relative
-/// RMS error a candidate adds to its component. Returns the array and its
-/// added error.
-fn choose(quant: Quant, shape: Shape, logical: &[f32], added: &dyn Fn(&Packed) -> f64) -> (Packed, f64) {
+/// RMS error a candidate adds to its component; `per_pixel` says the local
+/// mode reads the array at every pixel (see [`Quant::Auto`]). Returns the
+/// array and its added error.
+fn choose(
+    quant: Quant,
+    shape: Shape,
+    logical: &[f32],
+    per_pixel: bool,
+    added: &dyn Fn(&Packed) -> f64,
+) -> (Packed, f64) {
     match quant {
         Quant::Fixed(f) => {
             let p = Packed::quantise(f, shape, logical);
             let e = added(&p);
             (p, e)
         }
-        Quant::Auto { tolerance } => {
+        Quant::Auto { tolerance } if per_pixel => {
+            let p = Packed::quantise(Format::F16, shape, logical);
+            let e = added(&p);
+            if p.is_plain() && e <= tolerance {
+                return (p, e);
+            }
+            choose(Quant::Smallest { tolerance }, shape, logical, false, added)
+        }
+        Quant::Auto { tolerance } | Quant::Smallest { tolerance } => {
             for class in [&[Format::Unorm8][..], &[Format::Unorm16, Format::F16][..]] {
                 let best = class
                     .iter()
@@ -458,11 +489,11 @@ pub fn compress(tables: &Tables, source_id: Option<&str>, opts: &Options) -> Res
         }
         local::recon_norm2(d, &group_of, k, m, w).iter().sum::<f64>().sqrt() / shell_norm.sqrt()
     };
-    let (maps_q, maps_added) = choose(opts.quant, map_shape, &maps, &|p: &Packed| {
+    let (maps_q, maps_added) = choose(opts.quant, map_shape, &maps, true, &|p: &Packed| {
         let diff: Vec<f32> = p.values.iter().zip(&maps).map(|(a, b)| a - b).collect();
         recon_norm(&diff, &weights)
     });
-    let (weights_q, weights_added) = choose(opts.quant, weight_shape, &weights, &|p: &Packed| {
+    let (weights_q, weights_added) = choose(opts.quant, weight_shape, &weights, true, &|p: &Packed| {
         let diff: Vec<f32> = p.values.iter().zip(&weights).map(|(a, b)| a - b).collect();
         recon_norm(&maps_q.values, &diff)
     });
@@ -478,7 +509,7 @@ pub fn compress(tables: &Tables, source_id: Option<&str>, opts: &Options) -> Res
     let ef = env::fit(tables, &pr, opts.projection);
     let exact = ef.exact.as_deref().unwrap_or(&ef.coeffs);
     let env_norm: f64 = ef.norm2.iter().sum();
-    let (sh_q, sh_added) = choose(opts.quant, sh_shape, &ef.coeffs, &|p: &Packed| {
+    let (sh_q, sh_added) = choose(opts.quant, sh_shape, &ef.coeffs, false, &|p: &Packed| {
         let dv = env::deviation(&p.values, &ef.coeffs, nt);
         if env_norm > 0.0 { (dv.iter().sum::<f64>() / env_norm).sqrt() } else { 0.0 }
     });
@@ -506,7 +537,7 @@ pub fn compress(tables: &Tables, source_id: Option<&str>, opts: &Options) -> Res
         }
         num
     };
-    let (core_q, core_added) = choose(opts.quant, core_shape, &core_logical, &|p: &Packed| {
+    let (core_q, core_added) = choose(opts.quant, core_shape, &core_logical, true, &|p: &Packed| {
         if core_norm > 0.0 { (core_err(p).iter().sum::<f64>() / core_norm).sqrt() } else { 0.0 }
     });
     let mut core_den = [0.0; 3];

@@ -9,9 +9,14 @@
 //! with `decode` the hardware's conversion: `code / 255` (unorm8),
 //! `code / 65535` (unorm16), the IEEE half (f16) or the float itself (f32).
 //! unorm maps span their own `[min, max]` (`offset = min`, `scale = max -
-//! min`); f16 maps are divided by their largest magnitude first (`offset =
-//! 0`, `scale = max |x|`) so that no value overflows or lands in f16's
-//! subnormals; f32 maps have `scale = 1`, `offset = 0`.
+//! min`); an f16 map whose largest magnitude lies in `[2^-14, 2^14]` is
+//! stored as it is (`scale = 1`, `offset = 0`: f16 holds it to 2^-11
+//! relative, and below 2^-14 to 2^-25 absolute, no worse than 2^-11 of its
+//! largest value), any other is divided by its largest magnitude first
+//! (`offset = 0`, `scale = max |x|`) so that no value overflows or is lost
+//! to f16's subnormals; f32 maps have `scale = 1`, `offset = 0`. An array
+//! whose every map has `scale = 1` and `offset = 0` is *plain*
+//! ([`Packed::is_plain`]): the renderer skips its parameters.
 //!
 //! Packing (one layout for every array, so the renderer has one upload
 //! path): an RGBA 2D texture array of `width x height` texels whose layer
@@ -23,6 +28,12 @@
 //! `unit * scalars + s` at floats `2 m` and `2 m + 1`.
 
 use serde::{Deserialize, Serialize};
+
+/// The largest magnitudes of an f16 map stored without normalising (scale
+/// 1, offset 0): from f16's smallest normal, 2^-14, to 2^14, a quarter of its
+/// largest finite value.
+const F16_PLAIN_MIN: f32 = 1.0 / 16384.0;
+const F16_PLAIN_MAX: f32 = 16384.0;
 
 /// A GPU element format (per lane of an RGBA texel).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -40,7 +51,7 @@ pub enum Format {
 }
 
 impl Format {
-    /// Every format, smallest first (the order [`Quant::Auto`](super::Quant)
+    /// Every format, smallest first (the order [`Quant::Smallest`](super::Quant)
     /// tries them in).
     pub const ALL: [Format; 4] = [Format::Unorm8, Format::Unorm16, Format::F16, Format::F32];
 
@@ -180,7 +191,12 @@ impl Packed {
                 }
                 Format::F16 => {
                     let big = xs.iter().fold(0.0f32, |a, x| a.max(x.abs()));
-                    scale[m] = if big > 0.0 && big.is_finite() { big } else { 1.0 };
+                    // Within [2^-14, 2^14] the values are stored as they
+                    // are (scale 1): f16 holds them to 2^-11 relative, and
+                    // below 2^-14 to 2^-25 absolute, no worse than 2^-11 of
+                    // `big`; the renderer then skips the parameters.
+                    let plain = (F16_PLAIN_MIN..=F16_PLAIN_MAX).contains(&big);
+                    scale[m] = if plain || !(big > 0.0 && big.is_finite()) { 1.0 } else { big };
                     for (c, &x) in cs.iter_mut().zip(xs) {
                         *c = half::f16::from_f32(x / scale[m]).to_bits() as u32;
                     }
@@ -243,6 +259,14 @@ impl Packed {
             }
         }
         Ok(Packed { format, shape, scale, offset, values, texels })
+    }
+
+    /// Whether every value is its decoded code (scale 1 and offset 0 in a
+    /// float format), so that a renderer need not read the parameters.
+    pub fn is_plain(&self) -> bool {
+        self.format.unorm_max().is_none()
+            && self.scale.iter().all(|&s| s == 1.0)
+            && self.offset.iter().all(|&o| o == 0.0)
     }
 
     /// The `(scale, offset)` pairs as uploaded: f32, map-major.

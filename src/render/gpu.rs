@@ -355,10 +355,10 @@ pub struct Skip {
 
 /// What a shading pipeline is specialised for: `resolve.wgsl`'s override
 /// constants, in the order of [`LAYOUT_CONSTANTS`].
-type MaterialLayout = [u32; 25];
+type MaterialLayout = [u32; 26];
 
 /// The names of `resolve.wgsl`'s material-layout override constants.
-const LAYOUT_CONSTANTS: [&str; 25] = [
+const LAYOUT_CONSTANTS: [&str; 26] = [
     "TEXELS_X",
     "TEXELS_Y",
     "VIEW_N",
@@ -384,6 +384,7 @@ const LAYOUT_CONSTANTS: [&str; 25] = [
     "VIEW_BLOCK",
     "PARAMS_UNIFORM",
     "WEIGHTS_UNIFORM",
+    "PARAMS_IDENTITY",
 ];
 
 /// Entries (vec4) of the material's parameters a uniform buffer holds
@@ -978,6 +979,10 @@ impl Renderer {
         // four words (so that an RGBA texel of a 16-bit or f32 array never
         // straddles two): the view taps' records (maps and core), the
         // weights where they do not fit uniform buffers, the shell SH.
+        // Arrays whose every value is its code (f16 or f32 with scale 1 and
+        // offset 0, `quant`): the shader skips their parameters, which are
+        // per view and so a gather of eight lanes a word on llvmpipe.
+        let identity = arrays.iter().enumerate().fold(0u32, |bits, (i, a)| bits | (u32::from(a.is_plain()) << i));
         let weight_ubos = weight_uniforms(&m.weights, wc);
         let taps = tap_records(&m.maps, &m.core, m.view_n, m.view_block)?;
         let mut codes: Vec<u8> = Vec::new();
@@ -1028,6 +1033,7 @@ impl Renderer {
             m.view_block.clamp(1, m.view_n.max(1)) as u32,
             u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
             u32::from(weight_ubos.is_some()),
+            identity,
         ];
         let [local, shadows, environment] = Shading::ALL;
         let resolve = [
