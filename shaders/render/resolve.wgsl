@@ -23,7 +23,7 @@
 // pixel.
 @group(0) @binding(1) var vertex_tex: texture_2d<f32>;
 @group(0) @binding(2) var triangle_tex: texture_2d<u32>;
-@group(0) @binding(3) var shading_tex: texture_2d<f32>;
+@group(0) @binding(3) var shading_tex: texture_2d<u32>;
 @group(0) @binding(4) var vis_triangle: texture_2d<u32>;
 @group(0) @binding(5) var vis_bary: texture_2d<f32>;
 @group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
@@ -496,16 +496,42 @@ fn sh_layer(v: u32, q: u32, texel: u32) -> vec4<f32> {
 }
 
 // Texel `k` of the vertex pass's terms at the pixel (the three vertices'
-// texels `v * stride + k` blended barycentrically).
+// texels `v * stride + k` blended barycentrically), f32.
 fn shading_blend(k: u32, i0: u32, i1: u32, i2: u32, b: vec3<f32>, stride: u32) -> vec4<f32> {
     return shading_texel(i0 * stride + k) * b.x + shading_texel(i1 * stride + k) * b.y
         + shading_texel(i2 * stride + k) * b.z;
 }
 
 // Texel `i` (`v * stride + k`: vertex v's texel k) of the vertex pass's
-// terms.
+// terms, f32 (a local-mode term or the environment's core term).
 fn shading_texel(i: u32) -> vec4<f32> {
-    return textureLoad(shading_tex, linear_texel(i), 0);
+    return bitcast<vec4<f32>>(textureLoad(shading_tex, linear_texel(i), 0));
+}
+
+// Rows `4 blk` to `4 blk + 3` of vertex v's local light vector (RGB each),
+// from the f16 halves `vertex.wgsl` writes: block `blk` is words `6 (blk %
+// 2)` to `6 (blk % 2) + 5` of the three texels from `v * stride + 3 (blk /
+// 2)`, two fetches whichever half (the choice a select: `blk` is a loop
+// counter).
+fn light_block(v: u32, blk: u32, stride: u32) -> mat4x3<f32> {
+    let at = v * stride + 3u * (blk / 2u);
+    let odd = blk % 2u == 1u;
+    let mid = textureLoad(shading_tex, linear_texel(at + 1u), 0);
+    let end = textureLoad(shading_tex, linear_texel(at + select(0u, 2u, odd)), 0);
+    let w = select(end, vec4<u32>(mid.zw, end.xy), odd);
+    let w45 = select(mid.xy, end.zw, odd);
+    let u0 = unpack2x16float(w.x);
+    let u1 = unpack2x16float(w.y);
+    let u2 = unpack2x16float(w.z);
+    let u3 = unpack2x16float(w.w);
+    let u4 = unpack2x16float(w45.x);
+    let u5 = unpack2x16float(w45.y);
+    return mat4x3<f32>(
+        vec3<f32>(u0, u1.x),
+        vec3<f32>(u1.y, u2),
+        vec3<f32>(u3, u4.x),
+        vec3<f32>(u4.y, u5),
+    );
 }
 
 // The same texel's RGB: a local-mode term (texel `l * vertices + v`: light
@@ -614,21 +640,17 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     } else {
         // Four SH coefficients at a time: their local light vectors (M_T L,
-        // interpolated: three texels of the vertex pass's terms a block;
-        // zero beyond the coefficients both sides have: the vertex pass
-        // wrote zeros from `rows` on, the material's lanes from
-        // `SH_COEFFS` on are zero), then each view tap's shell coefficients.
+        // interpolated: two texels of f16 halves a block and vertex; zero
+        // beyond the coefficients both sides have: the vertex pass wrote
+        // zeros from `rows` on, the material's lanes from `SH_COEFFS` on
+        // are zero), then each view tap's shell coefficients.
         let rows = frame.counts.z;
         let row_blocks = (rows + 3u) / 4u;
         for (var blk = 0u; blk < (SH_COEFFS + 3u) / 4u; blk++) {
             var light = mat4x3<f32>();
             if blk < row_blocks {
-                light = terms4(
-                    shading_blend(3u * blk, i0, i1, i2, b, stride),
-                    shading_blend(3u * blk + 1u, i0, i1, i2, b, stride),
-                    shading_blend(3u * blk + 2u, i0, i1, i2, b, stride),
-                    3u,
-                );
+                light = b.x * light_block(i0, blk, stride) + b.y * light_block(i1, blk, stride)
+                    + b.z * light_block(i2, blk, stride);
             }
             for (var c = 0u; c < VIEW_TAPS; c++) {
                 let v = views.samples[views.corners[c]];
@@ -637,7 +659,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 rad += views.weights[c] * dot_terms(coeffs, light);
             }
         }
-        let lc = shading_blend(3u * row_blocks, i0, i1, i2, b, stride).xyz;
+        let lc = shading_blend(3u * ((rows + 7u) / 8u), i0, i1, i2, b, stride).xyz;
         rad += fcore * max(lc, vec3<f32>(0.0));
     }
     textureStore(output, id.xy, vec4<f32>(rad, 1.0));

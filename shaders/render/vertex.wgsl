@@ -7,8 +7,10 @@
 // direction's SH values, `sum_k c_k Y_k(w_l)` (not yet clamped: the clamp at
 // zero comes after interpolation, as in the CPU renderers).
 // Environment mode: the local-frame light vector `M_T L` (one RGB per local
-// coefficient, four coefficients in three texels), then the core term
-// `sum_k c_k L_k` (RGB).
+// coefficient, in f16: eight coefficients in three texels of four words),
+// then the core term `sum_k c_k L_k` (RGB). The halves halve the shading
+// pass's fetches of the light vector (36 to 18 a pixel at 4 bands); the CPU
+// twin rounds the same values to f16 (`srtf::render::cpu`).
 #import shared/render.wgsl
 
 @group(0) @binding(0) var<storage, read> frame: Frame;
@@ -30,10 +32,10 @@
 // compiles a variant of the shader per value of such a uniform.)
 const LIGHTING_ENTRIES: u32 = 256u;
 @group(0) @binding(3) var<uniform> lighting: array<vec4<f32>, LIGHTING_ENTRIES>;
-// The results, vec4 `l * vertices + v` (local: light l of vertex v) or
-// `v * stride + i` (environment) of a linear texture (`linear_texel`),
-// which the shading pass reads with texel fetches.
-@group(0) @binding(4) var shading: texture_storage_2d<rgba32float, write>;
+// The results, texel `l * vertices + v` (local: light l of vertex v, f32
+// bits) or `v * stride + i` (environment) of a linear texture of four words
+// a texel (`linear_texel`), which the shading pass reads with texel fetches.
+@group(0) @binding(4) var shading: texture_storage_2d<rgba32uint, write>;
 // x: transfer side t (coefficients per row).
 @group(0) @binding(5) var<storage, read> transfer_dims: vec4<u32>;
 
@@ -56,7 +58,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
             // neighbouring texels (the shading pass reads one texel a
             // vertex, where vertex-major at the environment's stride put
             // each in its own cache line).
-            textureStore(shading, linear_texel(l * frame.flags.w + v), vec4<f32>(acc, 0.0));
+            textureStore(shading, linear_texel(l * frame.flags.w + v), bitcast<vec4<u32>>(vec4<f32>(acc, 0.0)));
         }
         return;
     }
@@ -66,22 +68,27 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     let t = transfer_dims.x;
     let rows = frame.counts.z;
-    // Four rows at a time, their RGB values in three texels (rows from
-    // `rows` on are zero), then the core term.
-    let row_blocks = (rows + 3u) / 4u;
-    for (var ib = 0u; ib < row_blocks; ib++) {
-        let r = mat4x3<f32>(
-            light_row(v, 4u * ib, rows, t),
-            light_row(v, 4u * ib + 1u, rows, t),
-            light_row(v, 4u * ib + 2u, rows, t),
-            light_row(v, 4u * ib + 3u, rows, t),
-        );
-        let at = v * stride + 3u * ib;
-        textureStore(shading, linear_texel(at), vec4<f32>(r[0], r[1].x));
-        textureStore(shading, linear_texel(at + 1u), vec4<f32>(r[1].yz, r[2].xy));
-        textureStore(shading, linear_texel(at + 2u), vec4<f32>(r[2].z, r[3]));
+    // Eight rows at a time, their 24 RGB values as f16 in three texels
+    // (value `3 i + c` in half `(3 i + c) % 2` of word `(3 i + c) / 2`; rows
+    // from `rows` on are zero), then the core term.
+    let pairs = (rows + 7u) / 8u;
+    for (var ip = 0u; ip < pairs; ip++) {
+        let i = 8u * ip;
+        let a = rows6(light_row(v, i, rows, t), light_row(v, i + 1u, rows, t));
+        let b = rows6(light_row(v, i + 2u, rows, t), light_row(v, i + 3u, rows, t));
+        let c = rows6(light_row(v, i + 4u, rows, t), light_row(v, i + 5u, rows, t));
+        let d = rows6(light_row(v, i + 6u, rows, t), light_row(v, i + 7u, rows, t));
+        let at = v * stride + 3u * ip;
+        textureStore(shading, linear_texel(at), vec4<u32>(a, b.x));
+        textureStore(shading, linear_texel(at + 1u), vec4<u32>(b.yz, c.xy));
+        textureStore(shading, linear_texel(at + 2u), vec4<u32>(c.z, d));
     }
-    textureStore(shading, linear_texel(v * stride + 3u * row_blocks), vec4<f32>(core, 0.0));
+    textureStore(shading, linear_texel(v * stride + 3u * pairs), bitcast<vec4<u32>>(vec4<f32>(core, 0.0)));
+}
+
+// Two rows' RGB values as three words of f16 pairs.
+fn rows6(a: vec3<f32>, b: vec3<f32>) -> vec3<u32> {
+    return vec3<u32>(pack2x16float(a.xy), pack2x16float(vec2<f32>(a.z, b.x)), pack2x16float(b.yz));
 }
 
 // Row `i` of vertex v's transfer matrix times the lighting (RGB); zero from

@@ -110,10 +110,14 @@ pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams)
                     for (&vi, &bw) in idx.iter().zip(&b) {
                         let m = &object.transfer[vi * counts.side * counts.side..(vi + 1) * counts.side * counts.side];
                         for i in 0..counts.rows {
-                            for j in 0..counts.cols {
-                                for c in 0..3 {
-                                    local[c][i] += bw * m[i * counts.side + j] as f64 * env[c][j];
+                            for c in 0..3 {
+                                let mut lv = 0.0f64;
+                                for j in 0..counts.cols {
+                                    lv += m[i * counts.side + j] as f64 * env[c][j];
                                 }
+                                // The GPU keeps each vertex's light vector in
+                                // f16 (`vertex.wgsl`).
+                                local[c][i] += bw * half::f16::from_f64(lv).to_f64();
                             }
                         }
                         let co = &object.core_radiance[vi * counts.core * 3..(vi + 1) * counts.core * 3];

@@ -731,7 +731,7 @@ impl Renderer {
                     visibility: S::COMPUTE,
                     ty: wgpu::BindingType::StorageTexture {
                         access: wgpu::StorageTextureAccess::WriteOnly,
-                        format: LINEAR_VEC4,
+                        format: LINEAR_CODES,
                         view_dimension: wgpu::TextureViewDimension::D2,
                     },
                     count: None,
@@ -745,7 +745,7 @@ impl Renderer {
                 storage(0, S::COMPUTE, true),
                 texture(1, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
                 texture(2, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
-                texture(3, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
+                texture(3, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 texture(4, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 texture(5, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
                 texture(6, wgpu::TextureSampleType::Depth, wgpu::TextureViewDimension::D2Array),
@@ -1250,15 +1250,17 @@ impl Renderer {
             contents: bytemuck::bytes_of(&[(tb * tb) as u32, 0, 0, 0]),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        // Local mode: one texel per light and vertex, light-major (texel
-        // `l * vertices + v`). Environment, per vertex: the local light
-        // vector's coefficients four at a time in three texels (12 floats,
-        // packed as `resolve.wgsl`'s `terms4` reads them), then the core term.
-        let stride = MAX_LIGHTS.max(3 * (tb * tb).div_ceil(4) + 1);
+        // Four words a texel. Local mode: one texel per light and vertex
+        // (f32 bits), light-major (texel `l * vertices + v`). Environment,
+        // per vertex: the local light vector's coefficients as f16, RGB,
+        // eight coefficients (24 halves) in three texels, then the core term
+        // (f32 bits). f16 halves the shading pass's fetches of the light
+        // vector (see `vertex.wgsl`).
+        let stride = MAX_LIGHTS.max(3 * (tb * tb).div_ceil(8) + 1);
         let shading = linear_texture(
             ctx,
             "srtf per-vertex shading",
-            LINEAR_VEC4,
+            LINEAR_CODES,
             U::STORAGE_BINDING | U::TEXTURE_BINDING,
             nv * stride,
             None,
