@@ -2,7 +2,8 @@
 //! far fewer frames (stale requests are dropped, never queued), the last
 //! answer is the last request's, and its PNG is the frame `GET .../frame`
 //! gives for the same view. Bad requests get an error message and the
-//! stream goes on.
+//! stream goes on. Answers keep the requests' order, though one frame is
+//! encoded while the next request is handled.
 
 mod service_common;
 
@@ -81,6 +82,45 @@ async fn a_burst_is_answered_by_the_newest_request() {
     let h: Value = serde_json::from_str(&t).unwrap();
     assert_eq!((h["type"].as_str(), h["seq"].as_u64()), (Some("frame"), Some(53)));
     assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))));
+
+    // Frames and errors in one burst: one frame is encoded and sent while
+    // the next request is handled, yet the answers keep the requests'
+    // order, and every frame header is followed by its image.
+    for seq in 54..=63u64 {
+        let req = if seq % 3 == 0 {
+            json!({"seq": seq, "object": obj, "elevation": 95})
+        } else {
+            json!({"seq": seq, "object": obj, "azimuth": seq as f64, "width": 96, "height": 64})
+        };
+        ws.send(Message::Text(req.to_string().into())).await.unwrap();
+    }
+    let mut order = Vec::new();
+    while order.last() != Some(&63) {
+        let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer after {order:?}") };
+        let h: Value = serde_json::from_str(&t).unwrap();
+        let seq = h["seq"].as_u64().unwrap();
+        assert_eq!(h["type"], if seq % 3 == 0 { "error" } else { "frame" }, "{h}");
+        if h["type"] == "frame" {
+            let Some(Ok(Message::Binary(png))) = ws.next().await else { panic!("no image after frame {seq}") };
+            assert_eq!(image::load_from_memory(&png).unwrap().to_rgb8().dimensions(), (96, 64));
+        }
+        order.push(seq);
+    }
+    assert!(order.windows(2).all(|w| w[0] < w[1]), "answers in request order: {order:?}");
+    // A frame slow to encode (a large EXR) and, while it renders, a bad
+    // request, whose error is ready at once: it still comes second.
+    let big = json!({"seq": 64, "object": obj, "width": 768, "height": 768, "format": "exr"});
+    ws.send(Message::Text(big.to_string().into())).await.unwrap();
+    // (30 ms: after the stream has taken the frame, well before it is sent.)
+    tokio::time::sleep(Duration::from_millis(30)).await;
+    ws.send(Message::Text(json!({"seq": 65, "object": obj, "elevation": 95}).to_string().into())).await.unwrap();
+    let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer") };
+    let h: Value = serde_json::from_str(&t).unwrap();
+    assert_eq!((h["type"].as_str(), h["seq"].as_u64(), h["format"].as_str()), (Some("frame"), Some(64), Some("exr")));
+    assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))));
+    let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer") };
+    let e: Value = serde_json::from_str(&t).unwrap();
+    assert_eq!((e["type"].as_str(), e["seq"].as_u64()), (Some("error"), Some(65)));
     ws.close(None).await.ok();
 
     // A plain GET is told it is a WebSocket.

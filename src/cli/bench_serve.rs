@@ -7,7 +7,10 @@
 //! runs that many WebSocket clients against `/v1/stream` for `--seconds`.
 //! Each client is closed-loop, like a drag that waits for its frame: it
 //! sends a view (its own azimuth sweep), waits for the answer, sends the
-//! next (`--step-deg` apart; 0 repeats one view per client). Reported per
+//! next (`--step-deg` apart; 0 repeats one view per client). With
+//! `--open-hz` it is open-loop instead, like the browser client during a
+//! drag: it sends views at that rate whatever comes back and counts the
+//! frames it gets (latency from the sending of the view each answers). Reported per
 //! client count: frames per second over all clients, latency percentiles (request sent to image received), and the memory
 //! held at the end (the process's resident set, which includes the
 //! clients' small share, its peak, and the GPU's resident assets).
@@ -48,6 +51,13 @@ pub struct Args {
     /// Frames rendered at once by the service.
     #[arg(long, default_value_t = 2)]
     pub renders: usize,
+    /// Open-loop clients instead: each sends a view this many times a
+    /// second whatever comes back, as the browser client does while the
+    /// user drags (once per animation frame, 60), and counts the frames it
+    /// receives (the service renders the newest view and drops the rest).
+    /// 0: closed-loop clients, each waiting for its frame before the next view.
+    #[arg(long, default_value_t = 0.0)]
+    pub open_hz: f64,
 }
 
 /// The `VmRSS` and `VmHWM` of this process, MiB (Linux; 0 elsewhere).
@@ -142,6 +152,75 @@ async fn client(url: String, object: String, n: usize, size: usize, step: f64, u
     Ok(lat)
 }
 
+/// One open-loop client for `seconds`: sends a view every `1 / hz` s and
+/// returns the latency of every frame it receives (from the sending of the
+/// view it answers), s.
+async fn open_client(
+    url: String,
+    object: String,
+    n: usize,
+    size: usize,
+    step: f64,
+    hz: f64,
+    until: Instant,
+) -> Result<Vec<f64>> {
+    let (ws, _) = tokio_tungstenite::connect_async(&url).await.context("connecting to the stream")?;
+    let (mut tx, mut rx) = ws.split();
+    let sent = std::sync::Arc::new(std::sync::Mutex::new(std::collections::HashMap::<u64, Instant>::new()));
+    let sent2 = sent.clone();
+    let writer = tokio::spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / hz));
+        let mut seq = 0u64;
+        while Instant::now() < until {
+            tick.tick().await;
+            seq += 1;
+            let az = (n as f64 * 37.0 + seq as f64 * step) % 360.0;
+            let req = json!({"seq": seq, "object": object, "azimuth": az, "elevation": 20, "width": size,
+                "height": size, "light": [0.3, 0.8, 0.5, 2]});
+            sent2.lock().unwrap_or_else(|e| e.into_inner()).insert(seq, Instant::now());
+            tx.send(Message::Text(req.to_string().into())).await?;
+        }
+        anyhow::Ok(tx)
+    });
+    let mut lat = Vec::new();
+    // Frames answering views sent before `until`, the last one included.
+    let drain = until + Duration::from_secs(5);
+    let mut last_seq = 0;
+    loop {
+        let msg = match tokio::time::timeout_at(drain.into(), rx.next()).await {
+            Ok(m) => m,
+            Err(_) => break,
+        };
+        let header = match msg {
+            Some(Ok(Message::Text(t))) => serde_json::from_str::<serde_json::Value>(&t)?,
+            Some(Ok(_)) => continue,
+            Some(Err(e)) => return Err(e.into()),
+            None => break,
+        };
+        if header["type"] != "frame" {
+            bail!("the service answered {header}");
+        }
+        let seq = header["seq"].as_u64().context("the frame's seq")?;
+        if seq <= last_seq {
+            bail!("frame {seq} after frame {last_seq}");
+        }
+        last_seq = seq;
+        match rx.next().await {
+            Some(Ok(Message::Binary(_))) => {}
+            other => bail!("no image after the header: {other:?}"),
+        }
+        if let Some(t) = sent.lock().unwrap_or_else(|e| e.into_inner()).get(&seq) {
+            lat.push(t.elapsed().as_secs_f64());
+        }
+        if writer.is_finished() && sent.lock().unwrap_or_else(|e| e.into_inner()).keys().max() == Some(&seq) {
+            break;
+        }
+    }
+    let mut tx = writer.await??;
+    tx.close().await.ok();
+    Ok(lat)
+}
+
 /// Runs `srtf bench serve`.
 pub fn run(a: Args) -> Result<()> {
     let counts: Vec<usize> =
@@ -151,6 +230,9 @@ pub fn run(a: Args) -> Result<()> {
     }
     if !(a.seconds > 0.0 && a.seconds <= 120.0) {
         bail!("--seconds must be within (0, 120]");
+    }
+    if !(a.open_hz >= 0.0 && a.open_hz <= 1000.0) {
+        bail!("--open-hz must be within [0, 1000]");
     }
     let tmp = tempfile::tempdir()?;
     let data = a.data.clone().unwrap_or_else(|| tmp.path().to_path_buf());
@@ -178,8 +260,13 @@ pub fn run(a: Args) -> Result<()> {
         // One warm-up frame: the first upload and the driver's shader compilation.
         let until = Instant::now() + Duration::from_millis(1);
         client(url.clone(), object.clone(), 0, a.size, 0.0, until).await?;
+        let kind = if a.open_hz > 0.0 {
+            format!("open-loop clients sending {} views a second", a.open_hz)
+        } else {
+            "closed-loop clients".to_string()
+        };
         println!(
-            "renderer: {renderer}; frames {0} x {0} PNG, closed-loop clients stepping {1} degrees, {2} s each",
+            "renderer: {renderer}; frames {0} x {0} PNG, {kind} stepping {1} degrees, {2} s each",
             a.size, a.step_deg, a.seconds
         );
         println!(
@@ -190,7 +277,14 @@ pub fn run(a: Args) -> Result<()> {
             let t0 = Instant::now();
             let until = t0 + Duration::from_secs_f64(a.seconds);
             let tasks: Vec<_> = (0..n)
-                .map(|i| tokio::spawn(client(url.clone(), object.clone(), i, a.size, a.step_deg, until)))
+                .map(|i| {
+                    let (url, object) = (url.clone(), object.clone());
+                    if a.open_hz > 0.0 {
+                        tokio::spawn(open_client(url, object, i, a.size, a.step_deg, a.open_hz, until))
+                    } else {
+                        tokio::spawn(client(url, object, i, a.size, a.step_deg, until))
+                    }
+                })
                 .collect();
             let mut lat = Vec::new();
             for t in tasks {

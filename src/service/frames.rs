@@ -241,6 +241,62 @@ pub async fn render_with(
     format: Format,
     build: Build,
 ) -> Result<Encoded, ApiError> {
+    let r = render_image_with(s, id, env, build).await?;
+    encode(s, r, format, exposure).await
+}
+
+/// A rendered frame not yet encoded, holding its render slot.
+pub struct Rendered {
+    frame: super::render::Rendered,
+    permit: tokio::sync::OwnedSemaphorePermit,
+    t0: Instant,
+    prepare_ms: f64,
+}
+
+/// Renders object `id` (orbit `params`); [`encode`] finishes the frame. The
+/// stream encodes one frame while it renders the next.
+pub async fn render_image(s: &Arc<AppState>, id: &str, params: &FrameParams) -> Result<Rendered, ApiError> {
+    let env = match &params.mode {
+        Mode::Local => None,
+        Mode::Environment { environment, yaw_deg, window } => {
+            Some(EnvRef { id: environment.clone(), yaw_deg: *yaw_deg, window: *window, scale: 1.0 })
+        }
+    };
+    let p = params.clone();
+    let build: Build = Box::new(move |l, e| Ok(p.to_render(l.centre, l.radius, e)));
+    render_image_with(s, id, env, build).await
+}
+
+/// Encodes a rendered frame as `format` (off the async threads) and frees
+/// its render slot.
+pub async fn encode(s: &Arc<AppState>, r: Rendered, format: Format, exposure: f32) -> Result<Encoded, ApiError> {
+    let Rendered { frame, permit, t0, prepare_ms } = r;
+    let t2 = Instant::now();
+    let bytes =
+        blocking(move || format.encode(&frame.image, exposure).map_err(ApiError::internal).map(|b| (b, frame))).await;
+    drop(permit);
+    let (bytes, r) = bytes?;
+    let t3 = Instant::now();
+    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    s.metrics.frame(format.name(), (t3 - t0).as_secs_f64());
+    s.metrics.set_gpu_resident(s.renderer.resident_bytes());
+    let times = Times {
+        prepare_ms,
+        render_ms: r.render_ms,
+        readback_ms: r.readback_ms,
+        encode_ms: ms(t2, t3),
+        total_ms: ms(t0, t3),
+    };
+    Ok(Encoded { bytes, times })
+}
+
+/// Renders object `id` with the parameters `build` makes, not yet encoded.
+async fn render_image_with(
+    s: &Arc<AppState>,
+    id: &str,
+    env: Option<EnvRef>,
+    build: Build,
+) -> Result<Rendered, ApiError> {
     let t0 = Instant::now();
     let permit = tokio::time::timeout(s.config.render_wait, s.render_slots.clone().acquire_owned())
         .await
@@ -277,21 +333,6 @@ pub async fn render_with(
     })
     .await?;
     let t1 = Instant::now();
-    let r = s.renderer.render(prepared).await.map_err(frame_error)?;
-    let t2 = Instant::now();
-    let bytes = blocking(move || format.encode(&r.image, exposure).map_err(ApiError::internal).map(|b| (b, r))).await;
-    drop(permit);
-    let (bytes, r) = bytes?;
-    let t3 = Instant::now();
-    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-    s.metrics.frame(format.name(), (t3 - t0).as_secs_f64());
-    s.metrics.set_gpu_resident(s.renderer.resident_bytes());
-    let times = Times {
-        prepare_ms: ms(t0, t1),
-        render_ms: r.render_ms,
-        readback_ms: r.readback_ms,
-        encode_ms: ms(t2, t3),
-        total_ms: ms(t0, t3),
-    };
-    Ok(Encoded { bytes, times })
+    let frame = s.renderer.render(prepared).await.map_err(frame_error)?;
+    Ok(Rendered { frame, permit, t0, prepare_ms: (t1 - t0).as_secs_f64() * 1e3 })
 }

@@ -17,7 +17,9 @@
 //! The server keeps only the newest request not yet rendered: a request
 //! that arrives while a frame renders replaces the pending one, which is
 //! dropped unanswered. So a fast drag never builds a backlog, and the last
-//! request is always answered. Each answer is two messages, in order: a
+//! request is always answered. Two frames are in flight: one is encoded
+//! and sent while the next renders, and answers go out in the order of
+//! their requests. Each answer is two messages, in order: a
 //! text header `{"type": "frame", "seq": 7, "width": .., "height": ..,
 //! "format": "png", "dropped": 3, "times": {...}}` (`dropped`: requests
 //! replaced since the previous answer; `times` in ms as
@@ -116,7 +118,7 @@ fn problem(seq: u64, e: &ApiError) -> Message {
 }
 
 async fn run(s: Arc<AppState>, socket: WebSocket) {
-    let (mut tx, mut rx) = socket.split();
+    let (tx, mut rx) = socket.split();
     let pending = Arc::new(Mutex::new(Pending::default()));
     let wake = Arc::new(Notify::new());
     let (p2, w2) = (pending.clone(), wake.clone());
@@ -142,6 +144,11 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
         w2.notify_one();
     });
     let mut dropped_total = 0;
+    // Two frames in flight: the previous frame is encoded and sent while
+    // this one renders (on two cores the encoder and the software
+    // rasteriser overlap), and a frame is sent only after the one before it.
+    let tx = Arc::new(Mutex::new(tx));
+    let mut sending: Option<tokio::task::JoinHandle<bool>> = None;
     loop {
         let (seq, v, dropped) = {
             let mut p = pending.lock().await;
@@ -161,37 +168,56 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
         dropped_total += dropped;
         s.metrics.stream_dropped(dropped);
         let answer = render_one(&s, &v).await;
-        let sent = match answer {
-            Ok((header, bytes)) => {
-                let mut h = header;
-                h["seq"] = json!(seq);
-                h["dropped"] = json!(dropped);
-                let ok = tx.send(Message::Text(h.to_string().into())).await.is_ok();
-                ok && tx.send(Message::Binary(bytes.into())).await.is_ok()
+        if let Err(e) = &answer
+            && e.status == 503
+        {
+            // Busy: try again shortly, unless a newer request came meanwhile.
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            let mut p = pending.lock().await;
+            if p.request.is_none() {
+                p.request = Some((seq, v));
+            } else {
+                p.dropped += 1;
             }
-            Err(e) if e.status == 503 => {
-                // Busy: try again shortly, unless a newer request came meanwhile.
-                tokio::time::sleep(Duration::from_millis(20)).await;
-                let mut p = pending.lock().await;
-                if p.request.is_none() {
-                    p.request = Some((seq, v));
-                } else {
-                    p.dropped += 1;
-                }
-                true
-            }
-            Err(e) => tx.send(problem(seq, &e)).await.is_ok(),
-        };
-        if !sent {
+            continue;
+        }
+        if let Some(previous) = sending.take()
+            && !previous.await.unwrap_or(false)
+        {
             break;
         }
+        let (s2, tx2) = (s.clone(), tx.clone());
+        sending = Some(tokio::spawn(async move {
+            let message = match answer {
+                Ok((header, rendered, format, exposure)) => {
+                    match super::frames::encode(&s2, rendered, format, exposure).await {
+                        Ok(out) => {
+                            let mut h = header;
+                            h["times"] = json!(out.times);
+                            h["seq"] = json!(seq);
+                            h["dropped"] = json!(dropped);
+                            let mut t = tx2.lock().await;
+                            return t.send(Message::Text(h.to_string().into())).await.is_ok()
+                                && t.send(Message::Binary(out.bytes.into())).await.is_ok();
+                        }
+                        Err(e) => problem(seq, &e),
+                    }
+                }
+                Err(e) => problem(seq, &e),
+            };
+            tx2.lock().await.send(message).await.is_ok()
+        }));
+    }
+    if let Some(last) = sending.take() {
+        let _ = last.await;
     }
     reader.abort();
     tracing::debug!(dropped = dropped_total, "stream closed");
 }
 
-/// Renders one view request: the header and the encoded image.
-async fn render_one(s: &Arc<AppState>, v: &Value) -> Result<(Value, Vec<u8>), ApiError> {
+/// Renders one view request: the header (without its times), the frame
+/// to encode, its format and exposure.
+async fn render_one(s: &Arc<AppState>, v: &Value) -> Result<(Value, super::frames::Rendered, Format, f32), ApiError> {
     let m = v.as_object().ok_or_else(|| ApiError::bad_request("malformed_json", "a view request is a JSON object"))?;
     let id = match m.get("object") {
         Some(Value::String(id)) if is_id(id) => id.clone(),
@@ -212,14 +238,13 @@ async fn render_one(s: &Arc<AppState>, v: &Value) -> Result<(Value, Vec<u8>), Ap
         }
     }
     let format = format.unwrap_or(Format::Png);
-    let out = super::frames::render(s, &id, &params, format).await?;
+    let rendered = super::frames::render_image(s, &id, &params).await?;
     let header = json!({
         "type": "frame",
         "object": id,
         "width": params.width,
         "height": params.height,
         "format": format.name(),
-        "times": out.times,
     });
-    Ok((header, out.bytes))
+    Ok((header, rendered, format, params.exposure))
 }
