@@ -221,15 +221,8 @@ pub type Build = Box<dyn FnOnce(&Loaded, Option<EnvSh>) -> Result<crate::render:
 
 /// Renders object `id` with the orbit `params` and encodes it as `format`.
 pub async fn render(s: &Arc<AppState>, id: &str, params: &FrameParams, format: Format) -> Result<Encoded, ApiError> {
-    let env = match &params.mode {
-        Mode::Local => None,
-        Mode::Environment { environment, yaw_deg, window } => {
-            Some(EnvRef { id: environment.clone(), yaw_deg: *yaw_deg, window: *window, scale: 1.0 })
-        }
-    };
-    let p = params.clone();
-    let build: Build = Box::new(move |l, e| Ok(p.to_render(l.centre, l.radius, e)));
-    render_with(s, id, env, params.exposure, format, build).await
+    let r = render_image(s, id, params).await?;
+    encode(s, r, format, params.exposure).await
 }
 
 /// Renders object `id` with the parameters `build` makes and encodes it as `format`.
