@@ -305,6 +305,10 @@ fn quantisation_error_is_within_its_bound() {
     for a in small.report.local.arrays.iter().chain(&small.report.core.arrays) {
         assert!(a.quantisation_rel_rms <= tol, "{}: {}", a.name, a.quantisation_rel_rms);
     }
+    // Beyond 8 terms plain f16 weights would not fit the renderer's
+    // uniform buffers: they keep the smallest format, the maps go plain.
+    let k12 = compress(t, None, &Options { rank: Rank::Fixed(12), ..Options::default() }).unwrap();
+    assert!(k12.maps.is_plain() && !k12.weights.is_plain(), "{:?} {:?}", k12.maps.format, k12.weights.format);
     // The smallest formats are smaller, and here less exact.
     assert!(small.maps.texels.len() < c.maps.texels.len());
     assert!(small.report.core.rel_rms > c.report.core.rel_rms);

@@ -175,7 +175,8 @@ pub enum Quant {
     /// reads at every pixel under per-view scales and offsets (eigen-maps,
     /// weights, core): those are f16 stored as they are (scale 1, offset 0,
     /// see [`quant`]) whenever that is within `tolerance`, so that the
-    /// renderer loads no parameters for them. On lavapipe that makes a local
+    /// renderer loads no parameters for them (the weights only up to 8
+    /// terms, as many as the renderer's uniform buffers hold in f16). On lavapipe that makes a local
     /// frame about 10 % cheaper, for twice those arrays' bytes (a few MB; the
     /// environment shell's SH, most of the bytes, keeps the smallest
     /// format). BENCHMARKS.md, "Frame time", has the figures.
@@ -407,6 +408,12 @@ fn rel(num: [f64; 3], den: [f64; 3]) -> (f64, [f64; 3]) {
     (r(num.iter().sum(), den.iter().sum()), std::array::from_fn(|c| r(num[c], den[c])))
 }
 
+/// Words the renderer's uniform buffers of weights hold per (view, light)
+/// entry and colour slot (`weight_uniforms` in `render::gpu`): four terms'
+/// codes per layer, `words` per RGBA layer of the format, so plain f16 fits
+/// up to 8 terms and unorm8 up to 16.
+const WEIGHT_ENTRY_WORDS: usize = 4;
+
 /// Picks a format for one array by `quant`; `added` measures the relative
 /// RMS error a candidate adds to its component; `per_pixel` says the local
 /// mode reads the array at every pixel (see [`Quant::Auto`]). Returns the
@@ -493,7 +500,13 @@ pub fn compress(tables: &Tables, source_id: Option<&str>, opts: &Options) -> Res
         let diff: Vec<f32> = p.values.iter().zip(&maps).map(|(a, b)| a - b).collect();
         recon_norm(&diff, &weights)
     });
-    let (weights_q, weights_added) = choose(opts.quant, weight_shape, &weights, true, &|p: &Packed| {
+    // Plain f16 weights only where the renderer keeps them in its uniform
+    // buffers as it does the smallest format's ([`WEIGHT_ENTRY_WORDS`]);
+    // else their loads would move to the codes texture, which costs more on
+    // lavapipe than the parameters they save (BENCHMARKS.md, session 8).
+    let (_, wc) = local::channel_counts(opts.channels);
+    let plain_weights_fit = weight_shape.layers_per_unit().div_ceil(wc) * Format::F16.bytes() <= WEIGHT_ENTRY_WORDS;
+    let (weights_q, weights_added) = choose(opts.quant, weight_shape, &weights, plain_weights_fit, &|p: &Packed| {
         let diff: Vec<f32> = p.values.iter().zip(&weights).map(|(a, b)| a - b).collect();
         recon_norm(&maps_q.values, &diff)
     });
