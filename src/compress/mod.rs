@@ -176,10 +176,11 @@ pub enum Quant {
     /// weights, core): those are f16 stored as they are (scale 1, offset 0,
     /// see [`quant`]) whenever that is within `tolerance`, so that the
     /// renderer loads no parameters for them (the weights only up to 8
-    /// terms, as many as the renderer's uniform buffers hold in f16). On lavapipe that makes a local
-    /// frame about 10 % cheaper, for twice those arrays' bytes (a few MB; the
-    /// environment shell's SH, most of the bytes, keeps the smallest
-    /// format). BENCHMARKS.md, "Frame time", has the figures.
+    /// terms, as many as the renderer's uniform buffers hold in f16). On
+    /// lavapipe that makes a local frame 6-9 % cheaper in CPU, for twice
+    /// those arrays' bytes (a few MB; the environment shell's SH, most of
+    /// the bytes, keeps the smallest format). BENCHMARKS.md, "Frame time",
+    /// has the figures.
     Auto {
         /// Added relative RMS error allowed per array (e.g. 0.005).
         tolerance: f64,
