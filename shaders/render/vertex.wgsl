@@ -8,9 +8,10 @@
 // zero comes after interpolation, as in the CPU renderers).
 // Environment mode: the local-frame light vector `M_T L` (one RGB per local
 // coefficient, in f16: eight coefficients in three texels of four words),
-// then the core term `sum_k c_k L_k` (RGB). The halves halve the shading
-// pass's fetches of the light vector (36 to 18 a pixel at 4 bands); the CPU
-// twin rounds the same values to f16 (`srtf::render::cpu`).
+// then the core term `sum_k c_k L_k` (RGB). The halves cut the shading
+// pass's fetches of the light vector from 36 a pixel at 4 bands to 24 (18
+// where the compiler merges the texel two blocks share); the CPU twin
+// rounds the same values to f16 (`srtf::render::cpu`).
 #import shared/render.wgsl
 
 @group(0) @binding(0) var<storage, read> frame: Frame;
