@@ -26,7 +26,13 @@
 //! both directions (test `bilinear_lookup_error_of_the_parameterisation`):
 //! at 8x8, relative RMS 6.6 % over directions down to `mu = 0.05`, worst
 //! 5.2 % near the pole and 32 % with the light within 11 degrees of the
-//! horizon; at 16x16, 1.1 %, 1.2 % and 4.9 %. The unwarped grid with clamped
+//! horizon; at 16x16, 1.1 %, 1.2 % and 4.9 %. The piecewise-linear lookup
+//! ([`Taps::Linear`], the renderer's default: three samples instead of
+//! four) measured 6.7 %, 5.1 % and 33 % at 8x8, 1.1 %, 1.2 % and 4.7 % at
+//! 16x16; on the same closed form with other phase functions (a throw-away
+//! variant of the test) it was 2 % (g = 0), 4 % (g = -0.5) and 9.5 % (g =
+//! 0.8: 0.368 against 0.336) above bilinear's rel RMS at 8x8, and within
+//! -8 % to +9 % of it at 16x16. The unwarped grid with clamped
 //! views gave 19 %, 3.4 % and 75 % at 8x8; a full sine warp (`k = 1`) 4.0 %,
 //! 6.2 % and 14 %, but puts the corner samples at 89.9 degrees, where
 //! next-event estimation towards the view costs and varies most. With
@@ -53,6 +59,53 @@ pub enum Edge {
     Clamp,
     /// Extrapolate linearly from the two outermost samples.
     Linear,
+}
+
+/// How many sampled directions a lookup blends, and how
+/// ([`Hemisphere::lookup_taps`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Taps {
+    /// Bilinear between the four samples around the direction (in the
+    /// warped square coordinates): [`Hemisphere::lookup`].
+    Bilinear,
+    /// Piecewise linear on the triangles that split each cell of the grid
+    /// along its anti-diagonal (from sample `(i + 1, j)` to `(i, j + 1)`):
+    /// three samples, the same order of accuracy as bilinear (exact for
+    /// functions linear in the grid's coordinates, continuous everywhere),
+    /// at three quarters of the taps per direction and, for a pair of
+    /// directions, 9 products instead of 16. The renderer's default.
+    #[default]
+    Linear,
+    /// The sample of largest bilinear weight only, carrying the lookup's
+    /// total weight: a quarter of the fetches, at a visible error.
+    Nearest,
+}
+
+impl Taps {
+    /// Samples a lookup of this kind blends (at most).
+    pub fn count(self) -> u32 {
+        match self {
+            Taps::Bilinear => 4,
+            Taps::Linear => 3,
+            Taps::Nearest => 1,
+        }
+    }
+}
+
+/// The piecewise-linear weights from the bilinear ones of a cell whose
+/// corners are in the order `(i0, j0), (i1, j0), (i0, j1), (i1, j1)` with
+/// `i0 <= i1`, `j0 <= j1`: bilinear minus `m (1, -1, -1, 1)`, `m` the smaller
+/// of the first and last weights. With the cell coordinates `(s, t)`
+/// (weights `(1-s)(1-t), s(1-t), (1-s)t, st`), `(1-s)(1-t) <= st` exactly
+/// when `s + t >= 1`, so this is the barycentric interpolation on the
+/// cell's lower triangle (`s + t <= 1`, the last weight zero) or on its
+/// upper one (the first weight zero), extrapolated alike beyond the grid;
+/// weights scaled by an edge ramp stay so scaled. Shared with the shader
+/// (`linear_weights` in `shaders/shared/render.wgsl`).
+pub fn linear_weights(w: [f64; 4]) -> [f64; 4] {
+    let m = w[0].min(w[3]);
+    [w[0] - m, w[1] + m, w[2] + m, w[3] - m]
 }
 
 /// An `n x n` sampling of the upper hemisphere.
@@ -251,6 +304,50 @@ impl Hemisphere {
         [(s(i0, j0), wi0 * wj0), (s(i1, j0), wi1 * wj0), (s(i0, j1), wi0 * wj1), (s(i1, j1), wi1 * wj1)]
     }
 
+    /// Lookup of kind `taps`: up to four `(sample, weight)` pairs, of which
+    /// only [`Taps::count`] have a nonzero weight (the zero-weight pairs name
+    /// a valid sample). [`Taps::Bilinear`] is [`Hemisphere::lookup`].
+    pub fn lookup_taps(&self, d: DVec3, edge: Edge, taps: Taps) -> [(usize, f64); 4] {
+        let (a, b) = hemisphere_to_square(d);
+        self.lookup_square_taps(unwarp(a), unwarp(b), edge, taps)
+    }
+
+    /// [`Hemisphere::lookup_taps`] at square coordinates `(a, b)`.
+    pub fn lookup_square_taps(&self, a: f64, b: f64, edge: Edge, taps: Taps) -> [(usize, f64); 4] {
+        let l = self.lookup_square(a, b, edge);
+        match taps {
+            Taps::Bilinear => l,
+            Taps::Linear => {
+                // The lookup names an axis's samples in decreasing order
+                // where it extrapolates past the last ring: reorder, so that
+                // every cell is split along the same diagonal.
+                let n = self.n;
+                let (i0, i1) = (l[0].0 % n, l[1].0 % n);
+                let (j0, j1) = (l[0].0 / n, l[2].0 / n);
+                let mut c = l;
+                if i0 > i1 {
+                    c = [c[1], c[0], c[3], c[2]];
+                }
+                if j0 > j1 {
+                    c = [c[2], c[3], c[0], c[1]];
+                }
+                let w = linear_weights(c.map(|(_, w)| w));
+                std::array::from_fn(|k| (c[k].0, w[k]))
+            }
+            Taps::Nearest => {
+                let total: f64 = l.iter().map(|&(_, w)| w).sum();
+                let mut best = 0;
+                for k in 1..4 {
+                    if l[k].1 > l[best].1 {
+                        best = k;
+                    }
+                }
+                let s = l[best].0;
+                [(s, total), (s, 0.0), (s, 0.0), (s, 0.0)]
+            }
+        }
+    }
+
     /// Interpolates a table of per-sample values at direction `d`.
     pub fn interpolate(&self, table: &[f64], d: DVec3, edge: Edge) -> f64 {
         self.lookup(d, edge).iter().map(|&(s, w)| w * table[s]).sum()
@@ -342,5 +439,60 @@ mod tests {
         // worst bilinear error is 0.052 (measured), near the pole where the
         // warp makes the cells widest.
         assert!(worst < 0.06, "worst {worst}");
+    }
+
+    #[test]
+    fn linear_lookup_is_exact_for_linear_functions_and_uses_three_samples() {
+        let h = Hemisphere::new(8);
+        let plane = |i: usize, j: usize| 0.5 + h.node(i) - 2.0 * h.node(j);
+        let table: Vec<f64> = (0..h.count()).map(|s| plane(s % 8, s / 8)).collect();
+        let twist: Vec<f64> = (0..h.count()).map(|s| h.node(s % 8) * h.node(s / 8)).collect();
+        let mut twisted = 0;
+        for i in 0..=60 {
+            for j in 0..=60 {
+                // Across the whole square: inside the grid and in the
+                // extrapolated rings beyond it (Edge::Linear).
+                let (a, b) = (-1.0 + 2.0 * i as f64 / 60.0, -1.0 + 2.0 * j as f64 / 60.0);
+                let l = h.lookup_square_taps(a, b, Edge::Linear, Taps::Linear);
+                let got: f64 = l.iter().map(|&(s, w)| w * table[s]).sum();
+                assert!((got - (0.5 + a - 2.0 * b)).abs() < 1e-9, "({a}, {b}): {got}");
+                assert!(l.iter().filter(|p| p.1 != 0.0).count() <= 3, "{l:?}");
+                let bil = h.lookup_square_taps(a, b, Edge::Linear, Taps::Bilinear);
+                let sum = |l: &[(usize, f64); 4]| l.iter().map(|p| p.1).sum::<f64>();
+                assert!((sum(&l) - sum(&bil)).abs() < 1e-12);
+                // Bilinear reproduces a * b; the triangles do not (only on
+                // the cells' edges), so the two lookups really differ.
+                let lt: f64 = l.iter().map(|&(s, w)| w * twist[s]).sum();
+                if (lt - a * b).abs() > 1e-6 {
+                    twisted += 1;
+                }
+            }
+        }
+        assert!(twisted > 1000, "{twisted}");
+    }
+
+    #[test]
+    fn linear_lookup_is_continuous_and_reproduces_samples() {
+        let h = Hemisphere::new(6);
+        let table: Vec<f64> = (0..h.count()).map(|s| ((s * 7919) % 23) as f64).collect();
+        let at = |a: f64, b: f64, e: Edge| -> f64 {
+            h.lookup_square_taps(a, b, e, Taps::Linear).iter().map(|&(s, w)| w * table[s]).sum()
+        };
+        for s in 0..h.count() {
+            let (a, b) = (h.node(s % 6), h.node(s / 6));
+            assert!((at(a, b, Edge::Zero) - table[s]).abs() < 1e-9);
+        }
+        // Lipschitz along lines that cross cell edges and diagonals, in every
+        // region of the square: steps of 1e-6 move the value by at most
+        // (largest table step 22) x (largest slope of the weights) x 1e-6.
+        for edge in [Edge::Zero, Edge::Linear] {
+            for k in 0..400 {
+                let a = -0.999 + 1.998 * k as f64 / 400.0;
+                let b = 0.9 * (3.1 * a).sin();
+                let d = 1e-6;
+                let jump = (at(a + d, b + d, edge) - at(a, b, edge)).abs();
+                assert!(jump < 22.0 * 100.0 * d, "{edge:?} ({a}, {b}): {jump}");
+            }
+        }
     }
 }

@@ -21,7 +21,7 @@ use srtf::object::ObjectAsset;
 use srtf::reference::DirectionalLight;
 use srtf::reference::mesh::MeshCamera;
 use srtf::render::gpu::Renderer;
-use srtf::render::{FrameParams, Mode, cpu, framing_camera};
+use srtf::render::{FrameParams, Interpolation, Mode, Taps, cpu, framing_camera};
 use srtf::transport::material::Tables;
 
 mod render_common;
@@ -71,11 +71,23 @@ fn compare(gpu: &Gpu, material: Compressed, params: FrameParams) -> Compared {
 }
 
 fn compare_object(gpu: &Gpu, obj: &'static ObjectAsset, material: Compressed, params: FrameParams) -> Compared {
-    let cpu = cpu::render(obj, &material, &params).unwrap();
+    compare_lookups(gpu, obj, material, params, Interpolation::default(), Interpolation::default())
+}
+
+/// The GPU with lookups `gpu_interp` against the CPU twin with `cpu_interp`.
+fn compare_lookups(
+    gpu: &Gpu,
+    obj: &'static ObjectAsset,
+    material: Compressed,
+    params: FrameParams,
+    gpu_interp: Interpolation,
+    cpu_interp: Interpolation,
+) -> Compared {
+    let cpu = cpu::render_with(obj, &material, &params, cpu_interp).unwrap();
     let p2 = params.clone();
     let frame = gpu
         .run(move |ctx| {
-            let r = Renderer::new(&ctx.device).unwrap();
+            let r = Renderer::with_interpolation(&ctx.device, gpu_interp).unwrap();
             let m = r.upload_material(ctx, &material).unwrap();
             let o = r.upload_object(ctx, obj).unwrap();
             (r.render(ctx, &m, &o, &p2, true).unwrap(), m.weights_in_uniforms())
@@ -121,13 +133,17 @@ fn compare_object(gpu: &Gpu, obj: &'static ObjectAsset, material: Compressed, pa
 }
 
 fn check(name: &str, c: &Compared) {
+    check_within(name, c, 1e-3);
+}
+
+fn check_within(name: &str, c: &Compared, bound: f64) {
     eprintln!(
         "{name}: rel RMS {:.3e} over {} pixels (mean {:.4}); {} of {} covered pixels see another triangle",
         c.rel_rms, c.pixels, c.mean, c.mismatched, c.covered
     );
     assert!(c.pixels > 2000, "{name}: too few pixels compared ({})", c.pixels);
     assert!(c.mean > 1e-3, "{name}: the frame is (nearly) black: mean {}", c.mean);
-    assert!(c.rel_rms <= 1e-3, "{name}: GPU vs CPU relative RMS {} > 1e-3", c.rel_rms);
+    assert!(c.rel_rms <= bound, "{name}: GPU vs CPU relative RMS {} > {bound}", c.rel_rms);
     assert!((c.mismatched as f64) < 0.01 * c.covered as f64, "{name}: {} silhouette mismatches", c.mismatched);
 }
 
@@ -261,6 +277,53 @@ fn environment_mode_matches_the_cpu() {
     params.environment = Some(environment());
     let c = compare(&gpu, compressed(Quant::Auto { tolerance: 0.005 }), params);
     check("environment", &c);
+}
+
+/// Every kind of lookup on the GPU against the CPU twin of the same kind,
+/// both modes; and the kinds really differ: the default (piecewise-linear)
+/// frame against the bilinear twin is off by far more than the 1e-3 bound
+/// (measured 1.3e-2 in both modes; so a GPU that ignored
+/// the lookup kind, or split the cells along the other diagonal, fails).
+#[test]
+fn every_lookup_kind_matches_its_cpu_twin() {
+    let Some(gpu) = gpu() else { return };
+    let material = compressed(Quant::Auto { tolerance: 0.005 });
+    let linear = Interpolation::default();
+    assert_eq!((linear.views, linear.lights), (Taps::Linear, Taps::Linear));
+    // The nearest lookup is discontinuous where two samples' weights tie:
+    // a pixel there may pick another sample in f32 than in f64 and differ
+    // by the jump, so those kinds get their own bound, 5e-3 (measured 4.4e-4
+    // local and 3.9e-3 environment with nearest views, 2.7e-3 local with
+    // nearest lights too).
+    // (name, lookups, bound, whether the kind differs in environment mode
+    // from those before it: that mode has no light lookups).
+    let kinds = [
+        ("bilinear", Interpolation::BILINEAR, 1e-3, true),
+        ("linear", linear, 1e-3, true),
+        ("linear views, bilinear lights", Interpolation { views: Taps::Linear, lights: Taps::Bilinear }, 1e-3, false),
+        ("nearest views", Interpolation { views: Taps::Nearest, lights: Taps::Linear }, 5e-3, true),
+        ("nearest views and lights", Interpolation { views: Taps::Nearest, lights: Taps::Nearest }, 5e-3, false),
+    ];
+    for env in [false, true] {
+        let mut params = FrameParams::local(camera(), 160, 120, sun());
+        params.shadows = false;
+        if env {
+            params.mode = Mode::Environment;
+            params.lights.clear();
+            params.environment = Some(environment());
+        }
+        for (name, interp, bound, in_env) in kinds {
+            if env && !in_env {
+                continue;
+            }
+            let c = compare_lookups(&gpu, object(), material.clone(), params.clone(), interp, interp);
+            let name = format!("{name}, environment {env}");
+            check_within(&name, &c, bound);
+        }
+        let off = compare_lookups(&gpu, object(), material.clone(), params.clone(), linear, Interpolation::BILINEAR);
+        eprintln!("linear GPU against the bilinear twin, environment {env}: {:.3e}", off.rel_rms);
+        assert!(off.rel_rms > 3e-3, "environment {env}: {}", off.rel_rms);
+    }
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! Fixed seeds; every statistical tolerance is a stated multiple of the
 //! standard error the estimator reports.
 
-use srtf::hemisphere::Hemisphere;
+use srtf::hemisphere::{Edge, Hemisphere, Taps};
 use srtf::stats::{ZStats, max_z_bound};
 use srtf::transport::material::Tables;
 use srtf::transport::{Estimator, Precompute, Settings};
@@ -239,7 +239,7 @@ fn material_file_round_trips_and_refuses_corruption() {
 fn bilinear_lookup_error_of_the_parameterisation() {
     // The single-scattering closed form of a homogeneous slab (g = 0.3,
     // 2 mfp), sampled at the grid's directions and interpolated bilinearly
-    // in both the view and the light direction, against the exact value at
+    // (and piecewise linearly) in both the view and the light direction, against the exact value at
     // off-grid directions from the pole to mu = 0.05. No Monte Carlo: this
     // is the interpolation error of the tables alone.
     let f = |wv: glam::DVec3, wl: glam::DVec3| single_scattering(wl, wv, 1.0, 0.9, 0.3, 2.0);
@@ -248,7 +248,8 @@ fn bilinear_lookup_error_of_the_parameterisation() {
         glam::DVec3::new(s * phi.cos(), s * phi.sin(), mu)
     };
     let mut rel_rms = vec![];
-    for n in [8, 16] {
+    let mut linear = vec![];
+    for (n, taps) in [8, 16].into_iter().flat_map(|n| [(n, Taps::Bilinear), (n, Taps::Linear)]) {
         let h = Hemisphere::new(n);
         let table: Vec<Vec<f64>> =
             (0..h.count()).map(|l| (0..h.count()).map(|v| f(h.direction(v), h.direction(l))).collect()).collect();
@@ -260,8 +261,8 @@ fn bilinear_lookup_error_of_the_parameterisation() {
                 let (wv, wl) = (dir(mv, 0.7 * i as f64), dir(ml, 2.9 + 1.3 * j as f64));
                 let exact = f(wv, wl);
                 let mut got = 0.0;
-                for (ls, lw) in h.lookup(wl, srtf::hemisphere::Edge::Zero) {
-                    for (vs, vw) in h.lookup(wv, srtf::hemisphere::Edge::Linear) {
+                for (ls, lw) in h.lookup_taps(wl, Edge::Zero, taps) {
+                    for (vs, vw) in h.lookup_taps(wv, Edge::Linear, taps) {
                         got += lw * vw * table[ls][vs];
                     }
                 }
@@ -278,9 +279,13 @@ fn bilinear_lookup_error_of_the_parameterisation() {
         }
         let e = (num / den).sqrt();
         eprintln!(
-            "n = {n}: rel RMS {e:.4}, worst near the pole {pole:.4}, worst with the light near the horizon {horizon:.4}"
+            "n = {n}, {taps:?}: rel RMS {e:.4}, worst near the pole {pole:.4}, worst with the light near the horizon {horizon:.4}"
         );
-        rel_rms.push((e, pole, horizon));
+        if taps == Taps::Bilinear {
+            rel_rms.push((e, pole, horizon));
+        } else {
+            linear.push((e, pole, horizon));
+        }
     }
     // Measured (warped grid, linear view edge, zero light edge): n = 8: rel
     // RMS 0.066, worst 0.052 near the pole, 0.32 with the light within 11
@@ -289,6 +294,13 @@ fn bilinear_lookup_error_of_the_parameterisation() {
     assert!(rel_rms[0].0 < 0.07 && rel_rms[1].0 < rel_rms[0].0 / 4.0, "{rel_rms:?}");
     assert!(rel_rms[0].1 < 0.06 && rel_rms[0].2 < 0.35, "{rel_rms:?}");
     assert!(rel_rms[1].1 < 0.015 && rel_rms[1].2 < 0.06, "{rel_rms:?}");
+    // The piecewise-linear lookup (three taps, the renderer's default) is as
+    // accurate: measured n = 8: 0.0669 / 0.0513 / 0.326; n = 16: 0.0111 /
+    // 0.0115 / 0.047. Bounds: within 5 % of bilinear on every figure (a
+    // wrong diagonal or a dropped tap is off by far more).
+    for (l, b) in linear.iter().zip(&rel_rms) {
+        assert!(l.0 < 1.05 * b.0 && l.1 < 1.05 * b.1 && l.2 < 1.05 * b.2, "{linear:?} against {rel_rms:?}");
+    }
 }
 
 #[test]

@@ -67,10 +67,11 @@ const WEIGHT_UNIFORM_ENTRIES: u32 = 4096u;
 @group(1) @binding(5) var<uniform> weights_u1: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
 @group(1) @binding(6) var<uniform> weights_u2: array<vec4<u32>, WEIGHT_UNIFORM_ENTRIES>;
 
-// Taps of the bilinear lookups between sampled directions: 4 (bilinear,
-// the formulas of `srtf::compress::eval`) or 1 (the sample of largest
-// weight, carrying the lookup's total weight): a cheaper variant whose error
-// `srtf bench render` reports against the bilinear one.
+// Taps of the lookups between sampled directions (`srtf::hemisphere::Taps`,
+// the CPU twin's `Compressed::eval_*_taps`): 3 (piecewise linear on the
+// grid's triangles, the default: `linear_lookup`), 4 (bilinear) or 1 (the
+// sample of largest bilinear weight, carrying the lookup's total weight: a
+// cheaper variant whose error `srtf bench render` reports).
 override VIEW_TAPS: u32 = 4u;
 override LIGHT_TAPS: u32 = 4u;
 
@@ -187,6 +188,13 @@ fn view_taps(d: vec3<f32>) -> Taps {
     if VIEW_TAPS == 1u {
         let total = l.weights.x + l.weights.y + l.weights.z + l.weights.w;
         return Taps(base, l.samples, vec4<u32>(best_corner(l.weights), 0u, 0u, 0u), vec4<f32>(total, 0.0, 0.0, 0.0));
+    }
+    if VIEW_TAPS == 3u {
+        // Tap 0 is corner 0 or 3 (per lane: its record offsets are not
+        // constants, so its fetches do not merge with the others'); taps 1
+        // and 2 are corners 1 and 2.
+        let t = linear_lookup(l);
+        return Taps(base, l.samples, vec4<u32>(select(3u, 0u, l.weights.x >= l.weights.w), 1u, 2u, 0u), t.weights);
     }
     return Taps(base, l.samples, vec4<u32>(0u, 1u, 2u, 3u), l.weights);
 }
@@ -424,10 +432,12 @@ fn weight_layer(v: u32, p: u32, slot: u32, ls: Lookup, wsum: f32) -> vec4<f32> {
         return vec4<f32>(0.0);
     }
     var acc = ls.weights.x * fetch_weight(v, p, slot, ls.samples.x);
-    if LIGHT_TAPS == 4u {
+    if LIGHT_TAPS >= 3u {
         acc += ls.weights.y * fetch_weight(v, p, slot, ls.samples.y)
-            + ls.weights.z * fetch_weight(v, p, slot, ls.samples.z)
-            + ls.weights.w * fetch_weight(v, p, slot, ls.samples.w);
+            + ls.weights.z * fetch_weight(v, p, slot, ls.samples.z);
+    }
+    if LIGHT_TAPS == 4u {
+        acc += ls.weights.w * fetch_weight(v, p, slot, ls.samples.w);
     }
     if identity(1u) {
         return acc;
@@ -627,6 +637,9 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 var ls = hemisphere_lookup(local, LIGHT_N, true);
                 if LIGHT_TAPS == 1u {
                     ls = nearest(ls);
+                }
+                if LIGHT_TAPS == 3u {
+                    ls = linear_lookup(ls);
                 }
                 for (var c = 0u; c < VIEW_TAPS; c++) {
                     let corner = views.corners[c];

@@ -208,6 +208,19 @@ fn hemisphere_lookup(d: vec3<f32>, n: u32, zero: bool) -> Lookup {
     );
 }
 
+// `srtf::hemisphere::linear_weights` as a lookup of three taps: the
+// piecewise-linear lookup (the cell split along its anti-diagonal) from a
+// bilinear one whose corners are ordered (`i0 <= i1`, `j0 <= j1`). Of the
+// first and last corners only the one of larger bilinear weight keeps a
+// weight (the other's is zero), and it becomes tap 0; taps 1 and 2 are the
+// corners 1 and 2; the fourth weight is zero.
+fn linear_lookup(l: Lookup) -> Lookup {
+    let w = l.weights;
+    let m = min(w.x, w.w);
+    let first = select(l.samples.w, l.samples.x, w.x >= w.w);
+    return Lookup(vec4<u32>(first, l.samples.y, l.samples.z, l.samples.x), vec4<f32>(abs(w.x - w.w), w.y + m, w.z + m, 0.0));
+}
+
 // `srtf::core::radiance::texel_of`.
 fn texel_of(uv: vec2<f32>, tile: vec2<f32>, texels: vec2<u32>) -> u32 {
     let f = uv / tile;

@@ -49,11 +49,12 @@ pub struct Args {
     /// stream's frames differ; a benchmark of one repeated frame may hide costs).
     #[arg(long, default_value_t = 0.0)]
     pub orbit_deg: f64,
-    /// Variants to run (comma-separated): auto (the default compression),
-    /// nearest-views, nearest-views-lights, smallest (`Quant::Smallest`:
+    /// Variants to run (comma-separated): auto (the default compression
+    /// and lookups: piecewise linear), bilinear (the default compression,
+    /// bilinear lookups), nearest-views, nearest-views-lights, smallest (`Quant::Smallest`:
     /// unorm8 with per-view parameters where the default has plain f16),
     /// f16, f32, joint (the default compression with `Channels::Joint`).
-    #[arg(long, value_delimiter = ',', default_value = "auto,nearest-views,nearest-views-lights,f32")]
+    #[arg(long, value_delimiter = ',', default_value = "auto,bilinear,nearest-views,nearest-views-lights,f32")]
     pub variants: Vec<String>,
     /// Modes to run (comma-separated): shadows, local, environment.
     #[arg(long, value_delimiter = ',', default_value = "shadows,local,environment")]
@@ -123,6 +124,9 @@ pub fn run(a: Args) -> Result<()> {
     for v in &a.variants {
         variants.push(match v.as_str() {
             "auto" => ("auto", auto.clone()),
+            // The default compression with bilinear lookups (16 (view,
+            // light) products a pixel, against the default's 9).
+            "bilinear" => ("auto, bilinear", auto.clone()),
             "nearest-views" => ("auto, nearest views", auto.clone()),
             "nearest-views-lights" => ("auto, nearest views and lights", auto.clone()),
             // One weight per term shared by the channels, RGB maps (a third
@@ -193,15 +197,16 @@ pub fn run(a: Args) -> Result<()> {
         println!("|---|---|---|---|---|");
     } else {
         println!(
-            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin |"
+            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin | vs bilinear CPU twin |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     }
     for (name, material) in variants {
         let material = Arc::new(material);
         let (m2, o2) = (material.clone(), object.clone());
         let interp = match name {
-            "auto, nearest views" => Interpolation { views: Taps::Nearest, lights: Taps::Bilinear },
+            "auto, bilinear" => Interpolation::BILINEAR,
+            "auto, nearest views" => Interpolation { views: Taps::Nearest, lights: Taps::Linear },
             "auto, nearest views and lights" => Interpolation { views: Taps::Nearest, lights: Taps::Nearest },
             _ => Interpolation::default(),
         };
@@ -245,15 +250,25 @@ pub fn run(a: Args) -> Result<()> {
             }
             // Warm up (pipeline caches, target allocation), and check once.
             let first = frame(&resident, &params)??;
-            let twin = cpu::render(&object, &material, &params)?;
-            let (mut num, mut den) = (0.0f64, 0.0f64);
-            for (g, c) in first.image.data.iter().zip(&twin.image.data) {
-                for k in 0..3 {
-                    num += (g[k] as f64 - c[k] as f64).powi(2);
-                    den += (c[k] as f64).powi(2);
+            // Against the CPU twin of the same lookups (the GPU's own
+            // error), and against the bilinear one (what the variant's
+            // lookups change).
+            let rel_rms = |twin: &cpu::CpuFrame| {
+                let (mut num, mut den) = (0.0f64, 0.0f64);
+                for (g, c) in first.image.data.iter().zip(&twin.image.data) {
+                    for k in 0..3 {
+                        num += (g[k] as f64 - c[k] as f64).powi(2);
+                        den += (c[k] as f64).powi(2);
+                    }
                 }
-            }
-            let twin_err = (num / den).sqrt();
+                (num / den).sqrt()
+            };
+            let twin_err = rel_rms(&cpu::render_with(&object, &material, &params, interp)?);
+            let bilinear_err = if interp == Interpolation::BILINEAR {
+                twin_err
+            } else {
+                rel_rms(&cpu::render_with(&object, &material, &params, Interpolation::BILINEAR)?)
+            };
             let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
             // Frame n's parameters: the camera turned by n x `orbit_deg`
             // (every timed loop below orbits alike), made before the loops
@@ -304,7 +319,7 @@ pub fn run(a: Args) -> Result<()> {
             encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
             let fps = a.frames as f64 / t.elapsed().as_secs_f64();
             println!(
-                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} |",
+                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} | {:.1e} |",
                 resident.1.bytes,
                 resident.2.bytes,
                 percentile(&mut render, 0.5),
@@ -314,7 +329,8 @@ pub fn run(a: Args) -> Result<()> {
                 percentile(&mut exr, 0.5),
                 percentile(&mut total, 0.5),
                 fps,
-                twin_err
+                twin_err,
+                bilinear_err
             );
         }
     }

@@ -11,8 +11,15 @@
 //!   ([`Edge::Zero`]: ramping to zero at the horizon), integrated by
 //!   8 x 8-point Gauss-Legendre on every cell between grid nodes (and between
 //!   the outermost nodes and the horizon), in the warped grid coordinate with
-//!   the map's Jacobian. This projects exactly the function the local mode's
-//!   lookups reconstruct, so the two modes agree under the same light.
+//!   the map's Jacobian. This projects exactly the function the bilinear
+//!   lookups reconstruct, so with them the two modes agree under the same
+//!   light. The renderer's default lookups are piecewise linear
+//!   ([`crate::hemisphere::Taps`]), whose interpolant differs from the
+//!   bilinear one by 1.3-2.7 % relative RMS on the jade material's frames
+//!   (`tests/render_gpu.rs`, `srtf bench render`'s last column), less than
+//!   either interpolant's own error on the oracle of
+//!   `tests/transport_oracles.rs` (6.6-6.7 % at 8 x 8); the projection was
+//!   left on the bilinear hats.
 //! - `Midpoint`: `P_il = w_l y_i(d_l)`, the hemisphere's own quadrature
 //!   weights (the midpoint rule, what a plain projection of the samples does).
 //!

@@ -1,8 +1,10 @@
 //! CPU evaluation of the compressed formulas, from the quantised values the
 //! GPU reconstructs ([`Packed::values`](super::Packed)): the reference the
 //! GPU renderer's tests compare against. Lookups are those of
-//! [`Hemisphere::lookup`](crate::hemisphere::Hemisphere::lookup): bilinear in
-//! the warped grid, views with [`Edge::Linear`], lights with [`Edge::Zero`].
+//! [`Hemisphere::lookup_taps`](crate::hemisphere::Hemisphere::lookup_taps):
+//! bilinear in the warped grid (`eval_local`, `eval_env`, `eval_core`), or
+//! of a given kind (the `_taps` forms: the renderer's default is
+//! piecewise linear), views with [`Edge::Linear`], lights with [`Edge::Zero`].
 //! A view below the horizon is looked up at its mirror image (what the
 //! lookup does); a light at or below the horizon gives a zero shell term.
 //!
@@ -11,7 +13,7 @@
 
 use super::Compressed;
 use super::local::{self, Dims};
-use crate::hemisphere::Edge;
+use crate::hemisphere::{Edge, Taps};
 use glam::DVec3;
 
 impl Compressed {
@@ -44,12 +46,19 @@ impl Compressed {
     /// bilinear between the sampled views and between the sampled lights,
     /// as the renderer does (`texel = ty * texels[0] + tx`).
     pub fn eval_local(&self, texel: usize, view: DVec3, light: DVec3) -> [f64; 3] {
+        self.eval_local_taps(texel, view, light, Taps::Bilinear, Taps::Bilinear)
+    }
+
+    /// [`Compressed::eval_local`] with lookups of kind `views` between the
+    /// sampled views and `lights` between the sampled lights
+    /// ([`Hemisphere::lookup_taps`](crate::hemisphere::Hemisphere::lookup_taps)).
+    pub fn eval_local_taps(&self, texel: usize, view: DVec3, light: DVec3, views: Taps, lights: Taps) -> [f64; 3] {
         let mut out = [0.0; 3];
         if light.z <= 0.0 {
             return out;
         }
-        let vs = self.views().lookup(view, Edge::Linear);
-        let ls = self.lights().lookup(light, Edge::Zero);
+        let vs = self.views().lookup_taps(view, Edge::Linear, views);
+        let ls = self.lights().lookup_taps(light, Edge::Zero, lights);
         for &(v, bv) in &vs {
             if bv == 0.0 {
                 continue;
@@ -83,8 +92,13 @@ impl Compressed {
     /// frame): [`Compressed::eval_env_sample`] interpolated between the
     /// sampled views like [`Compressed::eval_local`].
     pub fn eval_env(&self, texel: usize, view: DVec3, light_sh: &[Vec<f64>; 3]) -> [f64; 3] {
+        self.eval_env_taps(texel, view, light_sh, Taps::Bilinear)
+    }
+
+    /// [`Compressed::eval_env`] with lookups of kind `views`.
+    pub fn eval_env_taps(&self, texel: usize, view: DVec3, light_sh: &[Vec<f64>; 3], views: Taps) -> [f64; 3] {
         let mut out = [0.0; 3];
-        for (v, bv) in self.views().lookup(view, Edge::Linear) {
+        for (v, bv) in self.views().lookup_taps(view, Edge::Linear, views) {
             if bv != 0.0 {
                 let f = self.eval_env_sample(texel, v, light_sh);
                 for c in 0..3 {
@@ -97,8 +111,13 @@ impl Compressed {
 
     /// `f_core(texel, w_v)`, RGB, interpolated between the sampled views.
     pub fn eval_core(&self, texel: usize, view: DVec3) -> [f64; 3] {
+        self.eval_core_taps(texel, view, Taps::Bilinear)
+    }
+
+    /// [`Compressed::eval_core`] with lookups of kind `views`.
+    pub fn eval_core_taps(&self, texel: usize, view: DVec3, views: Taps) -> [f64; 3] {
         let mut out = [0.0; 3];
-        for (v, bv) in self.views().lookup(view, Edge::Linear) {
+        for (v, bv) in self.views().lookup_taps(view, Edge::Linear, views) {
             if bv != 0.0 {
                 for c in 0..3 {
                     out[c] += bv * self.core.value(v * 3 + c, texel) as f64;

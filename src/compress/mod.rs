@@ -76,7 +76,9 @@
 //!   samples above the horizon) on jade, against 8.8 % for the clamped
 //!   cosine alone: the band count, not the storage, limits this component.
 //!   [`Projection::Interpolant`] is the default so that the environment
-//!   mode integrates exactly what the local mode interpolates;
+//!   mode integrates exactly what the local mode's bilinear lookups
+//!   interpolate (the renderer's default lookups are piecewise linear:
+//!   [`mod@env`] says what that changes);
 //!   [`Projection::Midpoint`] is closer to a smooth true function (1.1 %
 //!   against 3.6 % at 8x8, test
 //!   `interpolant_and_midpoint_projections_measured_against_the_true_function`)

@@ -1,6 +1,7 @@
 //! The CPU twin of the GPU renderer: the same frame (see [`super`]) from
-//! the same compressed formulas ([`Compressed::eval_local`],
-//! [`Compressed::eval_env`], [`Compressed::eval_core`], in f64 from the
+//! the same compressed formulas ([`Compressed::eval_local_taps`],
+//! [`Compressed::eval_env_taps`], [`Compressed::eval_core_taps`], with the
+//! renderer's lookups, in f64 from the
 //! quantised values the GPU decodes), one ray through each pixel's centre.
 //! The GPU tests compare with it pixel by pixel; it also records per pixel
 //! which triangle the ray hit, and whether the texel under the hit is
@@ -10,7 +11,7 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
-use super::{Counts, FrameParams, Mode, RenderError, invalid};
+use super::{Counts, FrameParams, Interpolation, Mode, RenderError, invalid};
 use crate::compress::Compressed;
 use crate::core::radiance::{ray_epsilon, surface_point, visible};
 use crate::geom::bvh::Bvh;
@@ -31,8 +32,19 @@ pub struct CpuFrame {
     pub ambiguous: Vec<bool>,
 }
 
-/// Renders `object` with `material` for `params` (shadows by shadow rays).
+/// Renders `object` with `material` for `params` (shadows by shadow rays),
+/// with the GPU renderer's default lookups ([`Interpolation::default`]).
 pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams) -> Result<CpuFrame, RenderError> {
+    render_with(object, material, params, Interpolation::default())
+}
+
+/// [`render`] with the lookups `interp`.
+pub fn render_with(
+    object: &ObjectAsset,
+    material: &Compressed,
+    params: &FrameParams,
+    interp: Interpolation,
+) -> Result<CpuFrame, RenderError> {
     let mesh = &object.mesh;
     let rays = params.check(mesh)?;
     if object.core_radiance.len() != mesh.positions.len() * object.core_bands().pow(2) * 3 {
@@ -79,7 +91,7 @@ pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams)
             let mut wv = x.to_local(to_eye.as_vec3());
             wv.z = wv.z.max(1e-3);
             let wv = wv.normalize().as_dvec3();
-            let fcore = material.eval_core(x.texel, wv);
+            let fcore = material.eval_core_taps(x.texel, wv, interp.views);
             let mut rad = [0.0f64; 3];
             match params.mode {
                 Mode::Local => {
@@ -87,7 +99,7 @@ pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams)
                         let mut r = [0.0f64; 3];
                         let local = x.to_local(*w_l);
                         if local.z > 0.0 && (!params.shadows || visible(&bvh, &x, *w_l, eps)) {
-                            r = material.eval_local(x.texel, wv, local.as_dvec3());
+                            r = material.eval_local_taps(x.texel, wv, local.as_dvec3(), interp.views, interp.lights);
                         }
                         let mut lc = [0.0f64; 3];
                         for (&vi, &bw) in idx.iter().zip(&b) {
@@ -127,7 +139,7 @@ pub fn render(object: &ObjectAsset, material: &Compressed, params: &FrameParams)
                             }
                         }
                     }
-                    let s = material.eval_env(x.texel, wv, &local);
+                    let s = material.eval_env_taps(x.texel, wv, &local, interp.views);
                     for c in 0..3 {
                         rad[c] = s[c] + fcore[c] * core[c].max(0.0);
                     }

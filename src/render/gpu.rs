@@ -40,8 +40,9 @@
 //!   local frame does not run the environment's code masked off (it did
 //!   while the mode was a frame value: 23 % of a local frame).
 //! - **Linear textures read with texel fetches, never the sampler.**
-//!   Every lookup of the SRTF is an explicit bilinear blend over the
-//!   hemisphere grid's samples (the hemisphere map is not a texture's
+//!   Every lookup of the SRTF is an explicit blend over the hemisphere
+//!   grid's samples ([`Interpolation`]: piecewise linear, three taps, by
+//!   default; bilinear, four; the hemisphere map is not a texture's
 //!   bilinear filter), so no fetch needs filtering, which costs many times
 //!   a load on Mesa's software rasteriser. The arrays a pixel or vertex
 //!   indexes by its own texel, triangle or vertex (the material's codes,
@@ -78,6 +79,9 @@ use std::time::Instant;
 use bytemuck::{Pod, Zeroable};
 use glam::DVec3;
 use wgpu::util::DeviceExt;
+
+pub use super::Interpolation;
+pub use crate::hemisphere::Taps;
 
 use super::{Counts, FrameParams, MAX_LIGHTS, Mode, RenderError, invalid};
 use crate::compress::{Compressed, Format};
@@ -309,28 +313,6 @@ struct ShadowMaps {
     texture: wgpu::Texture,
     /// The object and light views the maps hold depth for, or `None`.
     key: Option<(u64, blake3::Hash)>,
-}
-
-/// How many sampled directions a lookup blends.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Taps {
-    /// Bilinear between the four nearest samples: the formulas of
-    /// [`crate::compress::eval`] (the default, and what the tests check).
-    #[default]
-    Bilinear,
-    /// The sample of largest bilinear weight only: a quarter of the
-    /// fetches, at the error `srtf bench render` reports.
-    Nearest,
-}
-
-/// The lookups' taps, per direction (a renderer variant).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Interpolation {
-    /// Between sampled view directions.
-    pub views: Taps,
-    /// Between sampled light directions (local mode).
-    pub lights: Taps,
 }
 
 /// Passes a profiling frame leaves out ([`Renderer::render_skipping`], for
@@ -684,7 +666,8 @@ fn linear_texture(
 }
 
 impl Renderer {
-    /// Compiles the shaders and builds the pipelines (bilinear lookups).
+    /// Compiles the shaders and builds the pipelines (the default lookups,
+    /// [`Interpolation::default`]: piecewise linear).
     pub fn new(device: &wgpu::Device) -> Result<Renderer, RenderError> {
         Renderer::with_interpolation(device, Interpolation::default())
     }
@@ -916,7 +899,7 @@ impl Renderer {
             return Ok(p.clone());
         }
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let taps = |t: Taps| if t == Taps::Nearest { 1.0 } else { 4.0 };
+        let taps = |t: Taps| f64::from(t.count());
         let flag = |b: bool| if b { 1.0 } else { 0.0 };
         let mut constants: Vec<(&str, f64)> = vec![
             ("VIEW_TAPS", taps(self.interpolation.views)),

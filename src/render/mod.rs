@@ -30,10 +30,31 @@
 pub mod cpu;
 pub mod gpu;
 
+/// The lookups between sampled directions, per direction: a renderer's
+/// choice, which its CPU twin follows ([`cpu::render_with`]). The default
+/// is [`Taps::Linear`] for both: three taps per lookup, as accurate as
+/// bilinear (`tests/transport_oracles.rs`, 6.7 % against 6.6 % at 8 x 8
+/// on the slab's single-scattering closed form; 1.11 % against 1.14 % at
+/// 16 x 16), at 9 (view, light) products a pixel instead of 16.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Interpolation {
+    /// Between sampled view directions.
+    pub views: Taps,
+    /// Between sampled light directions (local mode).
+    pub lights: Taps,
+}
+
+impl Interpolation {
+    /// Bilinear between the views and between the lights:
+    /// [`crate::compress::Compressed::eval_local`]'s formulas.
+    pub const BILINEAR: Interpolation = Interpolation { views: Taps::Bilinear, lights: Taps::Bilinear };
+}
+
 use glam::{DVec3, Vec3};
 use serde::{Deserialize, Serialize};
 
 use crate::envmap::EnvSh;
+pub use crate::hemisphere::Taps;
 use crate::mesh::Mesh;
 use crate::reference::DirectionalLight;
 use crate::reference::mesh::{CameraRays, MeshCamera};
