@@ -205,25 +205,33 @@ pub fn tone_map(linear: f32, exposure: f32) -> u8 {
 /// per value. `tone_map` is monotone in its input, so the code of `x` is
 /// the number of thresholds `t_c` (the smallest float whose code is at
 /// least `c`, found once by bisection on the float's bits) that `x`
-/// reaches. A table over [0, t_255] gives, per bin, a code no larger than
-/// that of any value in it; a value steps up from there past the
-/// thresholds it reaches (at most a few: sRGB spends at most about one
-/// code per bin of 1/4096). Non-finite and negative inputs go through
+/// reaches. A table over the floats from `t_1` to `t_255`, binned by the
+/// top 8 mantissa bits (256 bins an octave: sRGB spends at most about 74
+/// codes an octave, and an exposure shifts whole octaves), gives each bin
+/// the code of its lowest float; a value then steps past the threshold in
+/// its bin, if it reaches it: one table load, one threshold load and a
+/// compare, no branch on the data (a branchy walk cost 6-8 ns a value,
+/// most of a 512^2 frame's PNG encode). Where a bin holds more than one
+/// threshold (subnormal inputs at extreme exposures) the value steps on
+/// past them one by one. Non-finite and negative inputs go through
 /// `tone_map` itself.
 pub struct ToneMap {
     exposure: f32,
     thresholds: [f32; 255],
-    /// Bins per unit of input over [0, `top`].
-    scale: f32,
     /// The smallest input that maps to the last reachable code.
     top: f32,
     /// The code that reaches: 255, or less at an exposure where no finite input reaches 255.
     top_code: u8,
+    /// The bin of `thresholds[0]` (`to_bits() >> TONE_SHIFT`).
+    base: u32,
+    /// Per bin from `base` up to `top`'s, the code of the bin's lowest float.
     start: Vec<u8>,
+    /// Whether some bin holds more than one threshold.
+    multi: bool,
 }
 
-/// Bins of [`ToneMap`]'s table.
-const TONE_BINS: usize = 4096;
+/// Mantissa bits a [`ToneMap`] bin drops (23 - 15 = 8 kept: 256 bins an octave).
+const TONE_SHIFT: u32 = 15;
 
 impl ToneMap {
     /// The thresholds for `exposure` (255 bisections of 31 steps) and the table.
@@ -248,23 +256,27 @@ impl ToneMap {
         }
         let top_code = thresholds.iter().filter(|t| t.is_finite()).count() as u8;
         let top = if top_code == 0 { f32::INFINITY } else { thresholds[top_code as usize - 1] };
-        let scale = if top.is_finite() && top > 0.0 { TONE_BINS as f32 / top } else { 0.0 };
-        // Bin k holds inputs from about k / scale: its start code is the
-        // code of the bin's lower edge one bin lower (a lower bound whatever
-        // the rounding of x * scale).
         let code = |x: f32| thresholds.partition_point(|&t| t <= x) as u8;
-        let start =
-            (0..TONE_BINS).map(|k| if scale > 0.0 { code((k as f32 - 1.0).max(0.0) / scale) } else { 0 }).collect();
-        ToneMap { exposure, thresholds, scale, top, top_code, start }
+        let (base, start, multi) = if top_code == 0 {
+            (0, Vec::new(), false)
+        } else {
+            let base = thresholds[0].to_bits() >> TONE_SHIFT;
+            let last = top.to_bits() >> TONE_SHIFT;
+            let start: Vec<u8> = (base..=last).map(|b| code(f32::from_bits(b << TONE_SHIFT))).collect();
+            // A bin holds more than one threshold if the next bin's code
+            // (that of the first float past it) is two or more above its own.
+            let next = |i: usize| start.get(i + 1).copied().unwrap_or(top_code);
+            let multi = (0..start.len()).any(|i| next(i) > start[i] + 1);
+            (base, start, multi)
+        };
+        ToneMap { exposure, thresholds, top, top_code, base, start, multi }
     }
 
     /// The image's 8-bit RGB bytes, row by row.
     pub fn bytes(&self, img: &Image) -> Vec<u8> {
         let mut out = vec![0u8; img.data.len() * 3];
-        for (o, p) in out.chunks_exact_mut(3).zip(&img.data) {
-            o[0] = self.map(p[0]);
-            o[1] = self.map(p[1]);
-            o[2] = self.map(p[2]);
+        for (o, p) in out.iter_mut().zip(img.data.iter().flatten()) {
+            *o = self.map(*p);
         }
         out
     }
@@ -278,12 +290,19 @@ impl ToneMap {
         if linear >= self.top {
             return self.top_code;
         }
-        let k = ((linear * self.scale) as usize).min(TONE_BINS - 1);
-        let mut c = self.start[k];
-        while c < self.top_code && self.thresholds[c as usize] <= linear {
-            c += 1;
+        if linear < self.thresholds[0] {
+            return 0;
         }
-        c
+        // `thresholds[0] <= linear < top`: its bin is in the table, and its
+        // code below `top_code`, so `c` indexes the thresholds.
+        let mut c = self.start[((linear.to_bits() >> TONE_SHIFT) - self.base) as usize] as usize;
+        c += usize::from(self.thresholds[c] <= linear);
+        if self.multi {
+            while self.thresholds[c] <= linear {
+                c += 1;
+            }
+        }
+        c as u8
     }
 }
 
@@ -366,6 +385,14 @@ mod tests {
         xs.extend([0.0, -0.0, -1.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, f32::MAX]);
         for exposure in [-200.0, -10.0, -1.0, 0.0, 0.5, 3.0, 20.0, 200.0] {
             let tm = ToneMap::new(exposure);
+            // The one-step path at every exposure a frame uses (3264 bins
+            // at 256 an octave); at 2^200 every positive float, subnormals
+            // included, reaches 255 and one bin holds many thresholds, which
+            // the loop serves (and this test checks exactly too).
+            if exposure.abs() <= 20.0 {
+                assert!(!tm.multi && tm.start.len() <= 3300, "exposure {exposure}: {} bins", tm.start.len());
+            }
+            assert_eq!(tm.multi, exposure == 200.0, "exposure {exposure}");
             for &x in &xs {
                 assert_eq!(tm.map(x), tone_map(x, exposure), "x {x:e} ({:#x}), exposure {exposure}", x.to_bits());
             }
