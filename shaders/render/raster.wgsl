@@ -1,8 +1,9 @@
 // Visibility pass of the SRTF renderer: rasterises the object's triangles
 // (a non-indexed draw of 3 x triangles vertices from the corner positions'
 // vertex buffer, `GpuObject::corners`) and writes, per pixel, the front-facing triangle
-// seen (its index + 1; 0 is background) and the perspective-correct
-// barycentrics (b1, b2). Back faces are culled (`Renderer::new`), so a pixel
+// seen (its index + 1; 0 is background); `resolve.wgsl` intersects the
+// pixel's ray with it for the barycentrics (one target instead of two, no
+// interpolated attributes for the rasteriser to set up). Back faces are culled (`Renderer::new`), so a pixel
 // shows the first front face along its ray, as the CPU renderers' rays
 // (`Bvh::intersect_front`) and the reference's camera rays see it; culling
 // also spares the rasteriser half the triangles of a closed mesh (local
@@ -19,31 +20,19 @@
 struct VsOut {
     @builtin(position) clip: vec4<f32>,
     @location(0) @interpolate(flat) triangle: u32,
-    @location(1) bary: vec2<f32>,
 }
 
 @vertex
 fn vs_main(@builtin(vertex_index) vi: u32, @location(0) position: vec4<f32>) -> VsOut {
-    let corner = vi % 3u;
-    let p = position.xyz;
     var out: VsOut;
-    out.clip = camera_clip(frame_u.camera, p);
+    out.clip = camera_clip(frame_u.camera, position.xyz);
     out.triangle = vi / 3u + 1u;
-    out.bary = vec2<f32>(select(0.0, 1.0, corner == 1u), select(0.0, 1.0, corner == 2u));
     return out;
-}
-
-struct FsOut {
-    @location(0) triangle: u32,
-    @location(1) bary: vec2<f32>,
 }
 
 @fragment
-fn fs_main(in: VsOut) -> FsOut {
-    var out: FsOut;
-    out.triangle = in.triangle;
-    out.bary = in.bary;
-    return out;
+fn fs_main(in: VsOut) -> @location(0) u32 {
+    return in.triangle;
 }
 
 // The shadow pass: depth only, from light `shadow_light` (a push of the

@@ -1,8 +1,9 @@
 // Shading pass of the SRTF renderer (deferred, one invocation per pixel):
-// reads the triangle and barycentrics the visibility pass left, rebuilds the
+// reads the triangle the visibility pass left, meets it with the pixel's
+// ray for the barycentrics, rebuilds the
 // surface point, its local frame and texel, and evaluates the compressed
-// SRTF exactly as `srtf::compress::eval` does (bilinear between the sampled
-// views and lights of the hemisphere grid), with the per-vertex terms of
+// SRTF exactly as `srtf::compress::eval` does (piecewise linear, or
+// bilinear, between the sampled views and lights of the hemisphere grid), with the per-vertex terms of
 // `vertex.wgsl` interpolated barycentrically:
 //   local:       sum_l [f_shell(t, w_v, w_l) V_l + f_core(t, w_v) max(0, L_c(w_l))] E_l
 //   environment: sum_i c_i(t, w_v) (M_T L)_i + f_core(t, w_v) max(0, sum_k c_k L_k)
@@ -25,13 +26,12 @@
 @group(0) @binding(2) var triangle_tex: texture_2d<u32>;
 @group(0) @binding(3) var shading_tex: texture_2d<u32>;
 @group(0) @binding(4) var vis_triangle: texture_2d<u32>;
-@group(0) @binding(5) var vis_bary: texture_2d<f32>;
-@group(0) @binding(6) var shadow_maps: texture_depth_2d_array;
-@group(0) @binding(7) var output: texture_storage_2d<rgba32float, write>;
-@group(0) @binding(8) var<storage, read> covered: Covered;
+@group(0) @binding(5) var shadow_maps: texture_depth_2d_array;
+@group(0) @binding(6) var output: texture_storage_2d<rgba32float, write>;
+@group(0) @binding(7) var<storage, read> covered: Covered;
 // The same frame as a uniform, for the camera and the lights (see
 // `raster.wgsl`); what steers control flow is read from `frame`.
-@group(0) @binding(9) var<uniform> frame_u: Frame;
+@group(0) @binding(8) var<uniform> frame_u: Frame;
 
 @group(1) @binding(0) var<storage, read> material: Material;
 // The packed codes, one array after the other (each from a multiple of
@@ -576,6 +576,38 @@ fn lit(l: u32, p: vec3<f32>, n_geom: vec3<f32>) -> bool {
     return q.z - s.half.y / s.forward.w <= depth;
 }
 
+struct Ray {
+    origin: vec3<f32>,
+    dir: vec3<f32>,
+}
+
+// The camera ray through the centre of pixel `id` (row 0 at the top), as
+// `srtf::render::cpu` casts it (`CameraRays::ray`): the inverse of
+// `camera_clip`. Selects, not branches, on the uniform's values.
+fn pixel_ray(c: Camera, id: vec2<u32>, size: vec2<u32>) -> Ray {
+    let s = vec2<f32>(2.0 * (f32(id.x) + 0.5) / f32(size.x) - 1.0, 1.0 - 2.0 * (f32(id.y) + 0.5) / f32(size.y));
+    let off = c.right.xyz * (s.x * c.half.x) + c.up.xyz * (s.y * c.half.y);
+    let ortho = c.half.z > 0.5;
+    return Ray(c.origin.xyz + select(vec3<f32>(0.0), off, ortho), select(c.forward.xyz + off, c.forward.xyz, ortho));
+}
+
+// Barycentrics of the point where ray `r` meets the plane of triangle
+// (a, b, c): the three edge functions `dot(d, cross(q_j - o, q_k - o))`
+// over their sum, as the CPU's watertight test normalises them
+// (`srtf::geom::bvh`). The origin is first moved along the ray to the
+// foot of a's perpendicular (the edge functions do not change, and the
+// vectors they cross become as short as the triangle, not as long as the
+// camera's distance). An edge-on triangle (sum zero) gets its centroid.
+fn ray_barycentrics(r: Ray, a: vec3<f32>, b: vec3<f32>, c: vec3<f32>) -> vec3<f32> {
+    let o = r.origin + r.dir * (dot(a - r.origin, r.dir) / dot(r.dir, r.dir));
+    let pa = a - o;
+    let pb = b - o;
+    let pc = c - o;
+    let w = vec3<f32>(dot(r.dir, cross(pb, pc)), dot(r.dir, cross(pc, pa)), dot(r.dir, cross(pa, pb)));
+    let sum = w.x + w.y + w.z;
+    return select(vec3<f32>(1.0 / 3.0), w / sum, sum != 0.0);
+}
+
 // One invocation per covered pixel of `covered` (the visibility pass
 // cleared the background).
 @compute @workgroup_size(COVERED_GROUP, 1, 1)
@@ -586,8 +618,6 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let packed = covered.pixels[gid.x];
     let id = vec2<u32>(packed & 0xffffu, packed >> 16u);
     let tri = textureLoad(vis_triangle, id.xy, 0).x;
-    let bary = textureLoad(vis_bary, id.xy, 0).xy;
-    let b = vec3<f32>(1.0 - bary.x - bary.y, bary.x, bary.y);
     let t = tri - 1u;
     let corners = textureLoad(triangle_tex, linear_texel(t), 0);
     let i0 = corners.x;
@@ -596,6 +626,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let v0 = vertex(i0);
     let v1 = vertex(i1);
     let v2 = vertex(i2);
+    let b = ray_barycentrics(pixel_ray(frame_u.camera, id, frame_u.size.xy), v0.position.xyz, v1.position.xyz, v2.position.xyz);
     let p = v0.position.xyz * b.x + v1.position.xyz * b.y + v2.position.xyz * b.z;
     var n_geom = cross(v1.position.xyz - v0.position.xyz, v2.position.xyz - v0.position.xyz);
     if dot(n_geom, n_geom) > 0.0 {

@@ -20,8 +20,10 @@
 //!   mode with shadows, a depth-only pass per light into a shadow-map array
 //!   layer; (3) a visibility pass (`raster.wgsl`, back faces culled: a
 //!   pixel shows the first front face along its ray, as the CPU twin's
-//!   rays and the reference's camera rays do) writes the triangle and
-//!   barycentrics per pixel and clears the frame; (4) a compute pass
+//!   rays and the reference's camera rays do) writes the triangle per
+//!   pixel and clears the frame (the shading pass intersects the pixel's
+//!   ray with that triangle for the barycentrics, as the CPU twin does,
+//!   rather than read interpolated ones from a second target); (4) a compute pass
 //!   (`compact.wgsl`) lists the covered pixels; (5) a compute pass
 //!   (`resolve.wgsl`), dispatched indirectly over that list, shades each
 //!   covered pixel once (deferred shading) into an `Rgba32Float` storage
@@ -298,7 +300,6 @@ struct Targets {
     width: u32,
     height: u32,
     triangle: wgpu::Texture,
-    bary: wgpu::Texture,
     depth: wgpu::Texture,
     output: wgpu::Texture,
     /// The covered pixels (`CoveredList` in `shared/render.wgsl`).
@@ -486,7 +487,6 @@ fn storage_buffer(device: &wgpu::Device, label: &str, bytes: &[u8], extra: wgpu:
 const LIGHTING_ENTRIES: usize = MAX_LIGHTS * 64;
 
 const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
-const VIS_BARY: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const OUTPUT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Formats of the linear textures of an object.
@@ -730,10 +730,9 @@ impl Renderer {
                 texture(2, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 texture(3, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 texture(4, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
-                texture(5, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
-                texture(6, wgpu::TextureSampleType::Depth, wgpu::TextureViewDimension::D2Array),
+                texture(5, wgpu::TextureSampleType::Depth, wgpu::TextureViewDimension::D2Array),
                 wgpu::BindGroupLayoutEntry {
-                    binding: 7,
+                    binding: 6,
                     visibility: S::COMPUTE,
                     ty: wgpu::BindingType::StorageTexture {
                         access: wgpu::StorageTextureAccess::WriteOnly,
@@ -742,8 +741,8 @@ impl Renderer {
                     },
                     count: None,
                 },
-                storage(8, S::COMPUTE, true),
-                uniform(9, S::COMPUTE),
+                storage(7, S::COMPUTE, true),
+                uniform(8, S::COMPUTE),
             ],
         );
         let compact_layout = layout(
@@ -816,7 +815,6 @@ impl Renderer {
                         blend: None,
                         write_mask: wgpu::ColorWrites::ALL,
                     }),
-                    Some(wgpu::ColorTargetState { format: VIS_BARY, blend: None, write_mask: wgpu::ColorWrites::ALL }),
                     // The frame: cleared by the pass (the background's
                     // zeros, a tiled clear on the rasteriser's threads), not
                     // written by the fragment shader.
@@ -1296,7 +1294,6 @@ impl Renderer {
         use wgpu::TextureUsages as U;
         let triangle =
             tex("srtf visibility triangle", VIS_TRIANGLE, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING | U::COPY_SRC);
-        let bary = tex("srtf visibility barycentrics", VIS_BARY, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING);
         let depth = tex("srtf depth", DEPTH, U::RENDER_ATTACHMENT);
         // A render attachment too: the visibility pass clears it.
         let output = tex("srtf frame", OUTPUT, U::STORAGE_BINDING | U::COPY_SRC | U::RENDER_ATTACHMENT);
@@ -1313,7 +1310,7 @@ impl Renderer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        *guard = Some(Targets { width, height, triangle, bary, depth, output, covered, readback, triangle_readback });
+        *guard = Some(Targets { width, height, triangle, depth, output, covered, readback, triangle_readback });
         Ok(guard)
     }
 
@@ -1578,22 +1575,12 @@ impl Renderer {
         let out_view = targets.output.create_view(&Default::default());
         {
             let tri_view = targets.triangle.create_view(&Default::default());
-            let bary_view = targets.bary.create_view(&Default::default());
             let depth_view = targets.depth.create_view(&Default::default());
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("srtf visibility"),
                 color_attachments: &[
                     Some(wgpu::RenderPassColorAttachment {
                         view: &tri_view,
-                        depth_slice: None,
-                        resolve_target: None,
-                        ops: wgpu::Operations {
-                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
-                            store: wgpu::StoreOp::Store,
-                        },
-                    }),
-                    Some(wgpu::RenderPassColorAttachment {
-                        view: &bary_view,
                         depth_slice: None,
                         resolve_target: None,
                         ops: wgpu::Operations {
@@ -1650,7 +1637,6 @@ impl Renderer {
         }
         // (5) shading, one invocation per covered pixel.
         if !skip.resolve {
-            let bary_view = targets.bary.create_view(&Default::default());
             let vertices_view = object.vertices.create_view(&Default::default());
             let triangles_view = object.triangles.create_view(&Default::default());
             let shadow_view = shadow_maps.texture.create_view(&wgpu::TextureViewDescriptor {
@@ -1666,7 +1652,6 @@ impl Renderer {
                     wgpu::BindingResource::TextureView(&triangles_view),
                     wgpu::BindingResource::TextureView(&shading_view),
                     wgpu::BindingResource::TextureView(&tri_view),
-                    wgpu::BindingResource::TextureView(&bary_view),
                     wgpu::BindingResource::TextureView(&shadow_view),
                     wgpu::BindingResource::TextureView(&out_view),
                     targets.covered.as_entire_binding(),
