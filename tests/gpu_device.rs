@@ -283,7 +283,8 @@ fn frame_512_timings() {
 /// An adapter that cannot run the renderer is refused with a message that
 /// says what it lacks and what to install, not a panic: OpenGL (Mesa's EGL
 /// on these machines, which is what `Gpu` falls back to without a Vulkan
-/// driver) cannot render to the visibility pass's `Rg32Float` target.
+/// driver) cannot render to the visibility pass's `Rgba32Float` target
+/// (the frame it clears).
 #[test]
 fn an_adapter_that_cannot_run_the_renderer_is_refused_with_a_message() {
     let backends = wgpu::Backends::GL;
@@ -307,6 +308,6 @@ fn an_adapter_that_cannot_run_the_renderer_is_refused_with_a_message() {
     };
     let message = err.to_string();
     assert!(matches!(err, srtf::render::RenderError::Unsupported(_)), "{err:?}");
-    assert!(message.contains("Rg32Float"), "names what failed: {message}");
+    assert!(message.contains("Rgba32Float"), "names what failed: {message}");
     assert!(message.contains("mesa-vulkan-drivers"), "says what to install: {message}");
 }

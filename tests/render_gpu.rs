@@ -147,6 +147,19 @@ fn check_within(name: &str, c: &Compared, bound: f64) {
     assert!((c.mismatched as f64) < 0.01 * c.covered as f64, "{name}: {} silhouette mismatches", c.mismatched);
 }
 
+/// A 160 x 120 frame of the torus without shadows: local under the sun,
+/// or under the sky's SH.
+fn unshadowed_params(environment_mode: bool) -> FrameParams {
+    let mut params = FrameParams::local(camera(), 160, 120, sun());
+    params.shadows = false;
+    if environment_mode {
+        params.mode = Mode::Environment;
+        params.lights.clear();
+        params.environment = Some(environment());
+    }
+    params
+}
+
 fn camera() -> MeshCamera {
     framing_camera(&object().mesh, camera_direction(), DVec3::Y)
 }
@@ -199,14 +212,7 @@ fn plain_and_normalised_f16_arrays_match_the_cpu() {
     assert!(!core.core.is_plain());
     for (name, m) in [("normalised maps and weights", shell), ("normalised core", core)] {
         for environment_mode in [false, true] {
-            let mut params = FrameParams::local(camera(), 160, 120, sun());
-            params.shadows = false;
-            if environment_mode {
-                params.mode = Mode::Environment;
-                params.lights.clear();
-                params.environment = Some(environment());
-            }
-            let c = compare(&gpu, m.clone(), params);
+            let c = compare(&gpu, m.clone(), unshadowed_params(environment_mode));
             check(&format!("{name}, environment {environment_mode}"), &c);
         }
     }
@@ -305,13 +311,7 @@ fn every_lookup_kind_matches_its_cpu_twin() {
         ("nearest views and lights", Interpolation { views: Taps::Nearest, lights: Taps::Nearest }, 5e-3, false),
     ];
     for env in [false, true] {
-        let mut params = FrameParams::local(camera(), 160, 120, sun());
-        params.shadows = false;
-        if env {
-            params.mode = Mode::Environment;
-            params.lights.clear();
-            params.environment = Some(environment());
-        }
+        let params = unshadowed_params(env);
         for (name, interp, bound, in_env) in kinds {
             if env && !in_env {
                 continue;

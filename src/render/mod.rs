@@ -12,8 +12,10 @@
 //!   towards the light, irradiance `E_l`):
 //!   `L = sum_l [f_shell(t, w_v, w'_l) V_l(x) + f_core(t, w_v) max(0, L_c(x, w_l))] E_l`,
 //!   `f_shell`, `f_core` the compressed material
-//!   ([`Compressed::eval_local`](crate::compress::Compressed::eval_local),
-//!   [`eval_core`](crate::compress::Compressed::eval_core)), `L_c(x, w) =
+//!   ([`Compressed::eval_local_taps`](crate::compress::Compressed::eval_local_taps),
+//!   [`eval_core_taps`](crate::compress::Compressed::eval_core_taps), with
+//!   the renderer's lookups between sampled directions, [`Interpolation`]:
+//!   piecewise linear by default), `L_c(x, w) =
 //!   sum_k c_k(x) Y_k(w)` with the vertex coefficients blended
 //!   barycentrically, and `V_l` the macro-scale visibility (a shadow map on
 //!   the GPU, a shadow ray on the CPU; the paper ignores it; off: `V = 1`);
@@ -21,7 +23,7 @@
 //!   radiance coefficients):
 //!   `L = sum_i c_i(t, w_v) (M_T L)_i + f_core(t, w_v) max(0, sum_k c_k(x) L_k)`,
 //!   `c_i` the shell's SH coefficients
-//!   ([`eval_env`](crate::compress::Compressed::eval_env)) and `M_T` the
+//!   ([`eval_env_taps`](crate::compress::Compressed::eval_env_taps)) and `M_T` the
 //!   transfer matrix, blended barycentrically.
 //!
 //! The object's frame is the world frame. Output is linear radiance; the
