@@ -284,12 +284,14 @@ fn tap_record(base: u32, texel: u32) -> u32 {
 }
 
 // The RGBA layer of format `f` whose first word is word `k` of the record
-// from texel `t0`. With `k` a constant (the bilinear taps, once the loops
-// unroll) the fetches of one texel for several layers and corners are the
-// same expression, which the compiler merges: in unorm8 at k = 8 the core
-// and the maps of the four view taps are three fetches.
-// (A tap record starts on a whole texel; the nearest variant's `k` varies
-// per lane, which `record_word` serves with `s_max = 0` as well.)
+// from texel `t0`. With `k` a constant (the bilinear taps, and taps 1 and
+// 2 of the piecewise-linear lookup, once the loops unroll) the fetches of
+// one texel for several layers and corners are the same expression, which
+// the compiler merges: in unorm8 at k = 8 the core and the maps of the
+// four bilinear view taps are three fetches. (A tap record starts on a
+// whole texel; the `k` of the nearest variant's tap, and of the linear
+// lookup's tap 0, corner 0 or 3, varies per lane, which `record_word`
+// serves with `s_max = 0` as well.)
 fn tap_layer(f: u32, t0: u32, k: u32) -> vec4<f32> {
     return record_layer(f, t0, 0u, k, 0u);
 }

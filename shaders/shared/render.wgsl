@@ -1,7 +1,8 @@
 // Definitions shared by the passes of the SRTF renderer (`src/render/gpu.rs`
 // mirrors every struct here with a `#[repr(C)]` type). The formulas are those
 // of `srtf::compress::eval` and `srtf::render::cpu`, which the GPU tests
-// compare with pixel by pixel: the hemisphere map and its bilinear lookups,
+// compare with pixel by pixel: the hemisphere map and its lookups
+// (bilinear, and piecewise linear from them: `linear_lookup`),
 // the texel under a surface point, the local frame.
 
 const PI: f32 = 3.14159265358979;

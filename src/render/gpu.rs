@@ -7,7 +7,8 @@
 //!   shell SH and the weights (where they are not in uniform buffers) as
 //!   the bytes of [`Compressed::uploads`], reordered by record; the maps and
 //!   the core by 2 x 2 block of the view grid (`tap_records`), so that a
-//!   pixel's four view taps read adjacent texels, which repeats each view's
+//!   pixel's view taps (three of a block's four corners with the default
+//!   lookups, all four with bilinear ones) read adjacent texels, which repeats each view's
 //!   codes in up to four blocks ([`GpuMaterial::bytes`] counts what the GPU
 //!   holds: 22.5 MB for the jade material's 15.9 MB of codes).
 //!   [`Renderer::upload_object`] puts the mesh,
