@@ -101,8 +101,8 @@ impl Taps {
 /// when `s + t >= 1`, so this is the barycentric interpolation on the
 /// cell's lower triangle (`s + t <= 1`, the last weight zero) or on its
 /// upper one (the first weight zero), extrapolated alike beyond the grid;
-/// weights scaled by an edge ramp stay so scaled. Shared with the shader
-/// (`linear_weights` in `shaders/shared/render.wgsl`).
+/// weights scaled by an edge ramp stay so scaled. The shader's twin is
+/// `linear_lookup` in `shaders/shared/render.wgsl`.
 pub fn linear_weights(w: [f64; 4]) -> [f64; 4] {
     let m = w[0].min(w[3]);
     [w[0] - m, w[1] + m, w[2] + m, w[3] - m]
@@ -462,6 +462,8 @@ mod tests {
                 assert!((sum(&l) - sum(&bil)).abs() < 1e-12);
                 // Bilinear reproduces a * b; the triangles do not (only on
                 // the cells' edges), so the two lookups really differ.
+                let bt: f64 = bil.iter().map(|&(s, w)| w * twist[s]).sum();
+                assert!((bt - a * b).abs() < 1e-9, "bilinear ({a}, {b}): {bt}");
                 let lt: f64 = l.iter().map(|&(s, w)| w * twist[s]).sum();
                 if (lt - a * b).abs() > 1e-6 {
                     twisted += 1;

@@ -265,8 +265,9 @@ impl ToneMap {
             let start: Vec<u8> = (base..=last).map(|b| code(f32::from_bits(b << TONE_SHIFT))).collect();
             // A bin holds more than one threshold if the next bin's code
             // (that of the first float past it) is two or more above its own.
-            let next = |i: usize| start.get(i + 1).copied().unwrap_or(top_code);
-            let multi = (0..start.len()).any(|i| next(i) > start[i] + 1);
+            // (In u16: a bin's code may be 255.)
+            let next = |i: usize| u16::from(start.get(i + 1).copied().unwrap_or(top_code));
+            let multi = (0..start.len()).any(|i| next(i) > u16::from(start[i]) + 1);
             (base, start, multi)
         };
         ToneMap { exposure, thresholds, top, top_code, base, start, multi }

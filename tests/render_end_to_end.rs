@@ -12,10 +12,10 @@
 //! are the same texels.
 //!
 //! What remains, measured with the default split core kernel: tile means
-//! -2.5 / +2.9 / +1.7 % from the reference (the goal of 3 % is met),
+//! -2.6 / +2.9 / +1.6 % from the reference (the goal of 3 % is met),
 //! made of the slab model's own error (+1.7 / +5.0 / +2.1 % in
 //! `core_slab_vs_reference` terms, the diffuse kernel's excess at low
-//! albedo) and the mesh pipeline's (-4.1 / -2.0 / -0.4 %: core radiance on
+//! albedo) and the mesh pipeline's (-4.1 / -2.0 / -0.5 %: core radiance on
 //! the mesh, compression, the finite plate), which partly cancel. With the
 //! paper's classical kernel the tile means were -13.1 / -10.5 / -6.3 %. The
 //! bound below, 8 %, is the larger of the two parts plus the noise, so that
@@ -162,17 +162,18 @@ fn skin_slab_over_a_core_against_the_reference() {
         // -9.1 / -6.2 % with the classical one; +4.8 / +8.8 / +6.7 % at normal
         // incidence in `core_slab_vs_reference`) plus the mesh pipeline's
         // (below) and the reference's noise on the tile mean (~0.5 %).
-        // Measured GPU vs reference -2.5 / +2.9 / +1.7 % (classical: -13.1 /
+        // Measured GPU vs reference -2.6 / +2.9 / +1.6 % (bilinear lookups,
+        // before session 14: -2.5 / +2.9 / +1.7 %; classical kernel: -13.1 /
         // -10.5 / -6.3 %).
         assert!((g / r - 1.0).abs() < 0.08, "c{c}: tile mean off by {:.1} % from the reference", 100.0 * (g / r - 1.0));
         // Against the slab model of the same tables: what the mesh pipeline
         // (core radiance sampled on the mesh, compression at k = 8, the
-        // finite plate) adds. Measured -4.1 / -2.0 / -0.4 % (classical kernel:
+        // finite plate) adds. Measured -4.1 / -2.0 / -0.5 % (classical kernel:
         // -3.7 / -1.4 / -0.1 %).
         assert!((g / m - 1.0).abs() < 0.06, "c{c}: GPU off by {:.1} % from the slab model", 100.0 * (g / m - 1.0));
         // Per pixel the comparison is noise-bound: the reference's own noise
         // is 10-11 % per pixel at 600 spp and the material's (3000 photons per
-        // light over 256 texels) larger; measured 0.24 / 0.33 / 0.33. The
+        // light over 256 texels) larger; measured 0.20 / 0.31 / 0.38. The
         // bound catches a misplaced texel layout (an offset tile, a flip),
         // which gives the texture's own contrast on top.
         assert!(gpu_rms[c] < 0.45, "c{c}: per-pixel relative RMS {}", gpu_rms[c]);

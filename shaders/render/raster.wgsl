@@ -3,7 +3,8 @@
 // vertex buffer, `GpuObject::corners`) and writes, per pixel, the front-facing triangle
 // seen (its index + 1; 0 is background); `resolve.wgsl` intersects the
 // pixel's ray with it for the barycentrics (one target instead of two, no
-// interpolated attributes for the rasteriser to set up). Back faces are culled (`Renderer::new`), so a pixel
+// interpolated attributes for the rasteriser to set up). Back faces are
+// culled (`Renderer::new`), so a pixel
 // shows the first front face along its ray, as the CPU renderers' rays
 // (`Bvh::intersect_front`) and the reference's camera rays see it; culling
 // also spares the rasteriser half the triangles of a closed mesh (local

@@ -194,7 +194,7 @@ fn view_taps(d: vec3<f32>) -> Taps {
         // constants, so its fetches do not merge with the others'); taps 1
         // and 2 are corners 1 and 2.
         let t = linear_lookup(l);
-        return Taps(base, l.samples, vec4<u32>(select(3u, 0u, l.weights.x >= l.weights.w), 1u, 2u, 0u), t.weights);
+        return Taps(base, l.samples, vec4<u32>(linear_first(l.weights), 1u, 2u, 0u), t.weights);
     }
     return Taps(base, l.samples, vec4<u32>(0u, 1u, 2u, 3u), l.weights);
 }

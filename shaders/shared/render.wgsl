@@ -218,8 +218,13 @@ fn hemisphere_lookup(d: vec3<f32>, n: u32, zero: bool) -> Lookup {
 fn linear_lookup(l: Lookup) -> Lookup {
     let w = l.weights;
     let m = min(w.x, w.w);
-    let first = select(l.samples.w, l.samples.x, w.x >= w.w);
+    let first = l.samples[linear_first(w)];
     return Lookup(vec4<u32>(first, l.samples.y, l.samples.z, l.samples.x), vec4<f32>(abs(w.x - w.w), w.y + m, w.z + m, 0.0));
+}
+
+// The corner, 0 or 3, that keeps a weight in `linear_lookup`.
+fn linear_first(w: vec4<f32>) -> u32 {
+    return select(3u, 0u, w.x >= w.w);
 }
 
 // `srtf::core::radiance::texel_of`.

@@ -44,7 +44,9 @@ impl Compressed {
     /// `f_shell(texel, w_v, w_l)` for local lighting, 1/sr per unit
     /// `E_perp`, RGB, directions in the local frame (z along the normal):
     /// bilinear between the sampled views and between the sampled lights,
-    /// as the renderer does (`texel = ty * texels[0] + tx`).
+    /// as the renderer's bilinear variant does (`texel = ty * texels[0] +
+    /// tx`; the renderer's default lookups are [`Compressed::eval_local_taps`]'s
+    /// with [`Taps::Linear`]).
     pub fn eval_local(&self, texel: usize, view: DVec3, light: DVec3) -> [f64; 3] {
         self.eval_local_taps(texel, view, light, Taps::Bilinear, Taps::Bilinear)
     }
