@@ -16,10 +16,10 @@
 
 @compute @workgroup_size(8, 8, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
-    if any(id.xy >= frame.size.xy) {
-        return;
-    }
-    if textureLoad(vis_triangle, id.xy, 0).x == 0u {
+    // The target is the frame's size: its bounds from the texture, not
+    // from a buffer (on llvmpipe a storage-buffer load is a loop over the
+    // lanes, even of one value for all).
+    if any(id.xy >= textureDimensions(vis_triangle)) || textureLoad(vis_triangle, id.xy, 0).x == 0u {
         return;
     }
     let i = atomicAdd(&covered.count, 1u);

@@ -29,6 +29,11 @@
 @group(0) @binding(5) var shadow_maps: texture_depth_2d_array;
 @group(0) @binding(6) var output: texture_storage_2d<rgba32float, write>;
 @group(0) @binding(7) var<storage, read> covered: Covered;
+// The list's first four words (`Covered`: the dispatch's three, then the
+// length in w), copied from `covered` after the compaction pass: a
+// uniform, read only in arithmetic (llvmpipe compiles a variant of a shader
+// per value of a uniform that steers control flow).
+@group(0) @binding(9) var<uniform> covered_count: vec4<u32>;
 // The same frame as a uniform, for the camera and the lights (see
 // `raster.wgsl`); what steers control flow is read from `frame`.
 @group(0) @binding(8) var<uniform> frame_u: Frame;
@@ -134,6 +139,11 @@ override WEIGHTS_UNIFORM: bool = false;
 // whose index differs between lanes is a gather (the parameters were about
 // 16 % of a local frame).
 override PARAMS_IDENTITY: u32 = 0u;
+// The material's tile, mm (`Material::tile`), for the texel under a point:
+// constants like the layout, not loads from `material` (a storage-buffer
+// load is a per-lane loop on llvmpipe).
+override TILE_X: f32 = 1.0;
+override TILE_Y: f32 = 1.0;
 
 fn identity(a: u32) -> bool {
     return ((PARAMS_IDENTITY >> a) & 1u) == 1u;
@@ -569,7 +579,7 @@ fn lit(l: u32, p: vec3<f32>, n_geom: vec3<f32>) -> bool {
     }
     let s = light.shadow;
     let q = shadow_clip(s, p + n_geom * s.half.z);
-    let side = frame.flags.y;
+    let side = frame_u.flags.y;
     let uv = vec2<f32>(0.5 * (q.x + 1.0), 0.5 * (1.0 - q.y)) * f32(side);
     if any(uv < vec2<f32>(0.0)) || any(uv >= vec2<f32>(f32(side))) {
         return true;
@@ -614,10 +624,11 @@ fn ray_barycentrics(r: Ray, a: vec3<f32>, b: vec3<f32>, c: vec3<f32>) -> vec3<f3
 // cleared the background).
 @compute @workgroup_size(COVERED_GROUP, 1, 1)
 fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    if gid.x >= covered.count {
-        return;
-    }
-    let packed = covered.pixels[gid.x];
+    // The dispatch's last workgroup may pass the list's end: those lanes
+    // shade its last pixel again (the same value to the same pixel), where a
+    // test of the count read from `covered` was a per-lane loop (a storage
+    // load) and a masked return that saved nothing.
+    let packed = covered.pixels[min(gid.x, covered_count.w - 1u)];
     let id = vec2<u32>(packed & 0xffffu, packed >> 16u);
     let tri = textureLoad(vis_triangle, id.xy, 0).x;
     let t = tri - 1u;
@@ -640,7 +651,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let tg = v0.tangent.xyz * b.x + v1.tangent.xyz * b.y + v2.tangent.xyz * b.z;
     let frame_l = local_frame(n, vec4<f32>(tg, v0.tangent.w), n_geom);
     let uv = v0.uv.xy * b.x + v1.uv.xy * b.y + v2.uv.xy * b.z;
-    let texel = texel_of(uv, material.tile.xy, vec2<u32>(TEXELS_X, TEXELS_Y));
+    let texel = texel_of(uv, vec2<f32>(TILE_X, TILE_Y), vec2<u32>(TEXELS_X, TEXELS_Y));
 
     let cam = frame_u.camera;
     // Selects, not branches, on the uniform's values.
@@ -650,7 +661,6 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     wv.z = max(wv.z, 1e-3);
     let views = view_taps(normalize(wv));
     let t0 = tap_record(views.base, texel);
-    let stride = frame.flags.z;
     // Every tap is evaluated, zero weights too (their terms are exactly
     // zero): llvmpipe would run a per-lane branch's body anyway. The nearest
     // variants' single tap is the first.
@@ -690,6 +700,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         // beyond the coefficients both sides have: the vertex pass wrote
         // zeros from `rows` on, the material's lanes from `SH_COEFFS` on
         // are zero), then each view tap's shell coefficients.
+        let stride = frame_u.flags.z;
         let rows = frame.counts.z;
         let row_blocks = (rows + 3u) / 4u;
         for (var blk = 0u; blk < (SH_COEFFS + 3u) / 4u; blk++) {

@@ -231,8 +231,18 @@ pub struct GpuObject {
     /// fetches.
     vertices: wgpu::Texture,
     triangles: wgpu::Texture,
+    /// The vertex positions and the triangles' vertex indices: the vertex
+    /// and index buffers of the (indexed) shadow draws, whose vertex stage so
+    /// runs about once a vertex (on llvmpipe it runs on one thread while the
+    /// others wait).
+    positions: wgpu::Buffer,
+    indices: wgpu::Buffer,
     /// Each triangle's three corner positions in draw order, the vertex
-    /// buffer of the (non-indexed) visibility and shadow draws.
+    /// buffer of the non-indexed visibility draw: its fragments write the
+    /// triangle's index, which only a non-indexed draw's flat attributes
+    /// carry (the primitive index, `@builtin(primitive_index)`, would allow an
+    /// indexed draw, but on lavapipe it takes the draw's primitive assembler:
+    /// 18 ms of the vertex stage's thread a frame instead of 9).
     corners: wgpu::Buffer,
     /// The core radiance's SH (a vec4 per coefficient) and the transfer
     /// matrices (rows of vec4 blocks), linear textures.
@@ -305,6 +315,9 @@ struct Targets {
     output: wgpu::Texture,
     /// The covered pixels (`CoveredList` in `shared/render.wgsl`).
     covered: wgpu::Buffer,
+    /// The list's first four words, copied after the compaction pass: the
+    /// shading pass reads its length as a uniform (`covered_count`).
+    covered_count: wgpu::Buffer,
     readback: Readback,
     triangle_readback: wgpu::Buffer,
 }
@@ -339,10 +352,11 @@ pub struct Skip {
 
 /// What a shading pipeline is specialised for: `resolve.wgsl`'s override
 /// constants, in the order of [`LAYOUT_CONSTANTS`].
-type MaterialLayout = [u32; 26];
+/// (`TILE_X`, `TILE_Y` as their f32 bits.)
+type MaterialLayout = [u32; 28];
 
 /// The names of `resolve.wgsl`'s material-layout override constants.
-const LAYOUT_CONSTANTS: [&str; 26] = [
+const LAYOUT_CONSTANTS: [&str; 28] = [
     "TEXELS_X",
     "TEXELS_Y",
     "VIEW_N",
@@ -369,6 +383,8 @@ const LAYOUT_CONSTANTS: [&str; 26] = [
     "PARAMS_UNIFORM",
     "WEIGHTS_UNIFORM",
     "PARAMS_IDENTITY",
+    "TILE_X",
+    "TILE_Y",
 ];
 
 /// Entries (vec4) of the material's parameters a uniform buffer holds
@@ -744,6 +760,7 @@ impl Renderer {
                 },
                 storage(7, S::COMPUTE, true),
                 uniform(8, S::COMPUTE),
+                uniform(9, S::COMPUTE),
             ],
         );
         let compact_layout = layout(
@@ -782,7 +799,8 @@ impl Renderer {
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         };
-        // The corner positions (`GpuObject::corners`).
+        // The positions (`GpuObject::positions`, or per corner
+        // `GpuObject::corners`).
         let corners = [Some(wgpu::VertexBufferLayout {
             array_stride: 16,
             step_mode: wgpu::VertexStepMode::Vertex,
@@ -906,7 +924,10 @@ impl Renderer {
             ("ENVIRONMENT", flag(shading == Shading::Environment)),
             ("SHADOWS", flag(shading == Shading::LocalShadows)),
         ];
-        constants.extend(LAYOUT_CONSTANTS.iter().zip(layout).map(|(&n, v)| (n, f64::from(v))));
+        constants.extend(LAYOUT_CONSTANTS.iter().zip(layout).map(|(&n, v)| {
+            let tile = n.starts_with("TILE_");
+            (n, if tile { f64::from(f32::from_bits(v)) } else { f64::from(v) })
+        }));
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("srtf resolve"),
             layout: Some(&self.resolve_pipeline_layout),
@@ -1016,6 +1037,8 @@ impl Renderer {
             u32::from(layer_params.len() <= PARAMS_UNIFORM_ENTRIES),
             u32::from(weight_ubos.is_some()),
             identity,
+            uniform.tile[0].to_bits(),
+            uniform.tile[1].to_bits(),
         ];
         let [local, shadows, environment] = Shading::ALL;
         let resolve = [
@@ -1151,7 +1174,7 @@ impl Renderer {
                 VertexU { position_u: [p.x, p.y, p.z, uv.x], normal_v: [n.x, n.y, n.z, uv.y], tangent: t.to_array() }
             })
             .collect();
-        // Non-indexed draws read the corners through this list.
+        // The draws' index buffer (and the non-indexed draw's corners).
         let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
         let nk = cb * cb;
         let core: Vec<[f32; 4]> = (0..nv * nk)
@@ -1197,6 +1220,17 @@ impl Renderer {
             label: Some("srtf corners"),
             contents: bytemuck::cast_slice(&corner_positions),
             usage: wgpu::BufferUsages::VERTEX,
+        });
+        let positions: Vec<[f32; 4]> = mesh.positions.iter().map(|p| [p.x, p.y, p.z, 1.0]).collect();
+        let positions = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf positions"),
+            contents: bytemuck::cast_slice(&positions),
+            usage: wgpu::BufferUsages::VERTEX,
+        });
+        let index_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("srtf indices"),
+            contents: bytemuck::cast_slice(&indices),
+            usage: wgpu::BufferUsages::INDEX,
         });
         let cb_buf = linear_texture(
             ctx,
@@ -1253,6 +1287,8 @@ impl Renderer {
         let bytes = [
             texture_bytes(&vb),
             texture_bytes(&ib),
+            positions.size(),
+            index_buffer.size(),
             corners.size(),
             texture_bytes(&cb_buf),
             texture_bytes(&tr),
@@ -1263,6 +1299,8 @@ impl Renderer {
         Ok(GpuObject {
             vertices: vb,
             triangles: ib,
+            positions,
+            indices: index_buffer,
             corners,
             core_sh: cb_buf,
             transfer: tr,
@@ -1308,10 +1346,29 @@ impl Renderer {
         let covered = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("srtf covered pixels"),
             size: 16 + 4 * u64::from(width) * u64::from(height),
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::INDIRECT
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
-        *guard = Some(Targets { width, height, triangle, depth, output, covered, readback, triangle_readback });
+        let covered_count = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("srtf covered count"),
+            size: 16,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        *guard = Some(Targets {
+            width,
+            height,
+            triangle,
+            depth,
+            output,
+            covered,
+            covered_count,
+            readback,
+            triangle_readback,
+        });
         Ok(guard)
     }
 
@@ -1568,8 +1625,9 @@ impl Renderer {
                 pass.set_pipeline(&self.shadow);
                 pass.set_bind_group(0, &raster_bg, &[]);
                 pass.set_bind_group(1, &pass_bg, &[]);
-                pass.set_vertex_buffer(0, object.corners.slice(..));
-                pass.draw(0..draw, 0..1);
+                pass.set_vertex_buffer(0, object.positions.slice(..));
+                pass.set_index_buffer(object.indices.slice(..), wgpu::IndexFormat::Uint32);
+                pass.draw_indexed(0..draw, 0, 0..1);
             }
         }
         // (3) visibility, clearing the frame.
@@ -1636,6 +1694,7 @@ impl Renderer {
             pass.set_bind_group(0, &compact_bg, &[]);
             pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
         }
+        encoder.copy_buffer_to_buffer(&targets.covered, 0, &targets.covered_count, 0, 16);
         // (5) shading, one invocation per covered pixel.
         if !skip.resolve {
             let vertices_view = object.vertices.create_view(&Default::default());
@@ -1657,6 +1716,7 @@ impl Renderer {
                     wgpu::BindingResource::TextureView(&out_view),
                     targets.covered.as_entire_binding(),
                     frame_buf.as_entire_binding(),
+                    targets.covered_count.as_entire_binding(),
                 ]),
             });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
