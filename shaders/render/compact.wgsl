@@ -13,6 +13,7 @@
 @group(0) @binding(0) var<storage, read> frame: Frame;
 @group(0) @binding(1) var vis_triangle: texture_2d<u32>;
 @group(0) @binding(2) var<storage, read_write> covered: CoveredList;
+@group(0) @binding(3) var covered_pixels: texture_storage_2d<r32uint, write>;
 
 @compute @workgroup_size(8, 8, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
@@ -23,7 +24,7 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
         return;
     }
     let i = atomicAdd(&covered.count, 1u);
-    covered.pixels[i] = (id.y << 16u) | id.x;
+    textureStore(covered_pixels, linear_texel(i), vec4<u32>((id.y << 16u) | id.x, 0u, 0u, 0u));
     if i % COVERED_GROUP == 0u {
         atomicAdd(&covered.groups, 1u);
     }

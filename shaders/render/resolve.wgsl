@@ -28,9 +28,9 @@
 @group(0) @binding(4) var vis_triangle: texture_2d<u32>;
 @group(0) @binding(5) var shadow_maps: texture_depth_2d_array;
 @group(0) @binding(6) var output: texture_storage_2d<rgba32float, write>;
-@group(0) @binding(7) var<storage, read> covered: Covered;
-// The list's first four words (`Covered`: the dispatch's three, then the
-// length in w), copied from `covered` after the compaction pass: a
+@group(0) @binding(7) var covered_pixels: texture_2d<u32>;
+// The list's first four words (`CoveredList`: the dispatch's three, then the
+// length in w), copied after the compaction pass: a
 // uniform, read only in arithmetic (llvmpipe compiles a variant of a shader
 // per value of a uniform that steers control flow).
 @group(0) @binding(9) var<uniform> covered_count: vec4<u32>;
@@ -626,9 +626,9 @@ fn ray_barycentrics(r: Ray, a: vec3<f32>, b: vec3<f32>, c: vec3<f32>) -> vec3<f3
 fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // The dispatch's last workgroup may pass the list's end: those lanes
     // shade its last pixel again (the same value to the same pixel), where a
-    // test of the count read from `covered` was a per-lane loop (a storage
-    // load) and a masked return that saved nothing.
-    let packed = covered.pixels[min(gid.x, covered_count.w - 1u)];
+    // test of the count read from a storage buffer was a per-lane loop and
+    // a masked return that saved nothing.
+    let packed = textureLoad(covered_pixels, linear_texel(min(gid.x, covered_count.w - 1u)), 0).x;
     let id = vec2<u32>(packed & 0xffffu, packed >> 16u);
     let tri = textureLoad(vis_triangle, id.xy, 0).x;
     let t = tri - 1u;

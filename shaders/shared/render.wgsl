@@ -90,24 +90,17 @@ struct Material {
 // Pixels per workgroup of the shading pass.
 const COVERED_GROUP: u32 = 64u;
 
-// The covered pixels (`compact.wgsl`): the first three words are the shading
-// pass's indirect dispatch (workgroups x, y, z: the frame sets (0, 1, 1)),
-// then the count, then each pixel as `y << 16 | x`.
+// The covered pixels' count (`compact.wgsl`): the first three words are
+// the shading pass's indirect dispatch (workgroups x, y, z: the frame sets
+// (0, 1, 1)), then the count. The pixels themselves, each as `y << 16 | x`,
+// are a linear texture (`linear_texel`) of one word a texel, which the
+// shading pass reads with texel fetches (a storage-buffer load is a per-lane
+// loop on llvmpipe).
 struct CoveredList {
     groups: atomic<u32>,
     one_y: u32,
     one_z: u32,
     count: atomic<u32>,
-    pixels: array<u32>,
-}
-
-// The same, read by the shading pass.
-struct Covered {
-    groups: u32,
-    one_y: u32,
-    one_z: u32,
-    count: u32,
-    pixels: array<u32>,
 }
 
 // Width of the textures that hold a linear array (the object's vertices,

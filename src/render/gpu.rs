@@ -313,8 +313,10 @@ struct Targets {
     triangle: wgpu::Texture,
     depth: wgpu::Texture,
     output: wgpu::Texture,
-    /// The covered pixels (`CoveredList` in `shared/render.wgsl`).
+    /// The covered pixels' count and dispatch (`CoveredList` in
+    /// `shared/render.wgsl`), and the pixels, a linear texture.
     covered: wgpu::Buffer,
+    covered_pixels: wgpu::Texture,
     /// The list's first four words, copied after the compaction pass: the
     /// shading pass reads its length as a uniform (`covered_count`).
     covered_count: wgpu::Buffer,
@@ -758,7 +760,7 @@ impl Renderer {
                     },
                     count: None,
                 },
-                storage(7, S::COMPUTE, true),
+                texture(7, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 uniform(8, S::COMPUTE),
                 uniform(9, S::COMPUTE),
             ],
@@ -769,6 +771,16 @@ impl Renderer {
                 storage(0, S::COMPUTE, true),
                 texture(1, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D2),
                 storage(2, S::COMPUTE, false),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 3,
+                    visibility: S::COMPUTE,
+                    ty: wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: wgpu::TextureFormat::R32Uint,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                    },
+                    count: None,
+                },
             ],
         );
         let material_layout = layout(
@@ -1345,7 +1357,7 @@ impl Renderer {
         });
         let covered = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("srtf covered pixels"),
-            size: 16 + 4 * u64::from(width) * u64::from(height),
+            size: 16,
             usage: wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::INDIRECT
                 | wgpu::BufferUsages::COPY_DST
@@ -1358,6 +1370,14 @@ impl Renderer {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        let list_rows = (width as usize * height as usize).div_ceil(LINEAR_WIDTH).max(1) as u32;
+        let covered_pixels = device.create_texture(&texture_2d(
+            "srtf covered pixels",
+            LINEAR_WIDTH as u32,
+            list_rows,
+            wgpu::TextureFormat::R32Uint,
+            U::STORAGE_BINDING | U::TEXTURE_BINDING,
+        ));
         *guard = Some(Targets {
             width,
             height,
@@ -1365,6 +1385,7 @@ impl Renderer {
             depth,
             output,
             covered,
+            covered_pixels,
             covered_count,
             readback,
             triangle_readback,
@@ -1675,6 +1696,7 @@ impl Renderer {
         }
         // (4) the covered pixels.
         let tri_view = targets.triangle.create_view(&Default::default());
+        let covered_view = targets.covered_pixels.create_view(&Default::default());
         ctx.queue.write_buffer(&targets.covered, 0, bytemuck::cast_slice(&[0u32, 1, 1, 0]));
         if !skip.compact {
             let compact_bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -1684,6 +1706,7 @@ impl Renderer {
                     frame_buf.as_entire_binding(),
                     wgpu::BindingResource::TextureView(&tri_view),
                     targets.covered.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&covered_view),
                 ]),
             });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -1714,7 +1737,7 @@ impl Renderer {
                     wgpu::BindingResource::TextureView(&tri_view),
                     wgpu::BindingResource::TextureView(&shadow_view),
                     wgpu::BindingResource::TextureView(&out_view),
-                    targets.covered.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&covered_view),
                     frame_buf.as_entire_binding(),
                     targets.covered_count.as_entire_binding(),
                 ]),
