@@ -88,6 +88,11 @@ override LIGHT_TAPS: u32 = 4u;
 // frames 23 % cheaper without), and the shadow test ran with shadows off.
 override ENVIRONMENT: bool = false;
 override SHADOWS: bool = false;
+// The local frame's light count, fixed per pipeline too (`src/render/gpu.rs`
+// builds the one-light pipelines with the material and the others when a
+// frame first asks for them): the light loop unrolls, where a count loaded
+// from `frame` was a per-lane loop of loads and kept the loop rolled.
+override LIGHTS: u32 = 1u;
 
 // The material's layout (`Material`'s grid, terms, formats and scalars),
 // fixed per pipeline: `src/render/gpu.rs` builds one per layout. llvmpipe
@@ -672,7 +677,7 @@ fn cs_main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     var rad = vec3<f32>(0.0);
     if !ENVIRONMENT {
-        for (var l = 0u; l < frame.size.w; l++) {
+        for (var l = 0u; l < LIGHTS; l++) {
             let light = frame_u.lights[l];
             var r = vec3<f32>(0.0);
             let local = to_local(frame_l, light.direction.xyz);

@@ -198,8 +198,10 @@ impl Shading {
 pub struct GpuMaterial {
     bind_group: wgpu::BindGroup,
     /// The shading pipelines specialised for this material's layout, one per
-    /// [`Shading`] variant (in the order of [`Shading::ALL`]).
+    /// [`Shading`] variant (in the order of [`Shading::ALL`]), for one light
+    /// (other light counts: [`Renderer`]'s cache, by `layout`).
     resolve: [wgpu::ComputePipeline; 3],
+    layout: MaterialLayout,
     texels: [usize; 2],
     /// Bytes the GPU holds for it: the codes texture (whole rows; the view
     /// taps' records repeat the maps and the core, see `tap_records`), the
@@ -231,18 +233,15 @@ pub struct GpuObject {
     /// fetches.
     vertices: wgpu::Texture,
     triangles: wgpu::Texture,
-    /// The vertex positions and the triangles' vertex indices: the vertex
-    /// and index buffers of the (indexed) shadow draws, whose vertex stage so
-    /// runs about once a vertex (on llvmpipe it runs on one thread while the
-    /// others wait).
-    positions: wgpu::Buffer,
-    indices: wgpu::Buffer,
     /// Each triangle's three corner positions in draw order, the vertex
-    /// buffer of the non-indexed visibility draw: its fragments write the
-    /// triangle's index, which only a non-indexed draw's flat attributes
-    /// carry (the primitive index, `@builtin(primitive_index)`, would allow an
-    /// indexed draw, but on lavapipe it takes the draw's primitive assembler:
-    /// 18 ms of the vertex stage's thread a frame instead of 9).
+    /// buffer of the (non-indexed) visibility and shadow draws: the
+    /// visibility pass's fragments write the triangle's index, which a
+    /// non-indexed draw's flat attributes carry. (Indexed draws were tried:
+    /// with `@builtin(primitive_index)` lavapipe takes the draw's primitive
+    /// assembler, 18 ms of the vertex stage's thread a frame instead of 9;
+    /// with vertices copied so that each triangle's first vertex carries
+    /// its index, the vertex stage ran about half as long but the indexed
+    /// fetch and vertex cache took as much again: no gain, BENCHMARKS.md.)
     corners: wgpu::Buffer,
     /// The core radiance's SH (a vec4 per coefficient) and the transfer
     /// matrices (rows of vec4 blocks), linear textures.
@@ -441,7 +440,7 @@ pub struct Renderer {
     /// Shading pipelines by material layout and variant (the override
     /// constants of `resolve.wgsl`), built when a material of a new layout
     /// is uploaded.
-    resolve_pipelines: Mutex<Vec<((MaterialLayout, Shading), wgpu::ComputePipeline)>>,
+    resolve_pipelines: Mutex<Vec<((MaterialLayout, Shading, u32), wgpu::ComputePipeline)>>,
     raster_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     vertex_layout: wgpu::BindGroupLayout,
@@ -811,8 +810,7 @@ impl Renderer {
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         };
-        // The positions (`GpuObject::positions`, or per corner
-        // `GpuObject::corners`).
+        // The corner positions (`GpuObject::corners`).
         let corners = [Some(wgpu::VertexBufferLayout {
             array_stride: 16,
             step_mode: wgpu::VertexStepMode::Vertex,
@@ -922,9 +920,10 @@ impl Renderer {
         device: &wgpu::Device,
         layout: MaterialLayout,
         shading: Shading,
+        lights: u32,
     ) -> Result<wgpu::ComputePipeline, RenderError> {
         let mut cache = self.resolve_pipelines.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, p)) = cache.iter().find(|(k, _)| *k == (layout, shading)) {
+        if let Some((_, p)) = cache.iter().find(|(k, _)| *k == (layout, shading, lights)) {
             return Ok(p.clone());
         }
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -935,6 +934,7 @@ impl Renderer {
             ("LIGHT_TAPS", taps(self.interpolation.lights)),
             ("ENVIRONMENT", flag(shading == Shading::Environment)),
             ("SHADOWS", flag(shading == Shading::LocalShadows)),
+            ("LIGHTS", f64::from(lights)),
         ];
         constants.extend(LAYOUT_CONSTANTS.iter().zip(layout).map(|(&n, v)| {
             let tile = n.starts_with("TILE_");
@@ -951,7 +951,7 @@ impl Renderer {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(unsupported(&e));
         }
-        cache.push(((layout, shading), pipeline.clone()));
+        cache.push(((layout, shading, lights), pipeline.clone()));
         Ok(pipeline)
     }
 
@@ -1054,9 +1054,9 @@ impl Renderer {
         ];
         let [local, shadows, environment] = Shading::ALL;
         let resolve = [
-            self.resolve_pipeline(device, layout, local)?,
-            self.resolve_pipeline(device, layout, shadows)?,
-            self.resolve_pipeline(device, layout, environment)?,
+            self.resolve_pipeline(device, layout, local, 1)?,
+            self.resolve_pipeline(device, layout, shadows, 1)?,
+            self.resolve_pipeline(device, layout, environment, 1)?,
         ];
         let ubuf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srtf material"),
@@ -1157,6 +1157,7 @@ impl Renderer {
         Ok(GpuMaterial {
             bind_group,
             resolve,
+            layout,
             texels: m.texels,
             bytes,
             weights_uniform,
@@ -1186,7 +1187,7 @@ impl Renderer {
                 VertexU { position_u: [p.x, p.y, p.z, uv.x], normal_v: [n.x, n.y, n.z, uv.y], tangent: t.to_array() }
             })
             .collect();
-        // The draws' index buffer (and the non-indexed draw's corners).
+        // Non-indexed draws read the corners through this list.
         let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
         let nk = cb * cb;
         let core: Vec<[f32; 4]> = (0..nv * nk)
@@ -1232,17 +1233,6 @@ impl Renderer {
             label: Some("srtf corners"),
             contents: bytemuck::cast_slice(&corner_positions),
             usage: wgpu::BufferUsages::VERTEX,
-        });
-        let positions: Vec<[f32; 4]> = mesh.positions.iter().map(|p| [p.x, p.y, p.z, 1.0]).collect();
-        let positions = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("srtf positions"),
-            contents: bytemuck::cast_slice(&positions),
-            usage: wgpu::BufferUsages::VERTEX,
-        });
-        let index_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("srtf indices"),
-            contents: bytemuck::cast_slice(&indices),
-            usage: wgpu::BufferUsages::INDEX,
         });
         let cb_buf = linear_texture(
             ctx,
@@ -1299,8 +1289,6 @@ impl Renderer {
         let bytes = [
             texture_bytes(&vb),
             texture_bytes(&ib),
-            positions.size(),
-            index_buffer.size(),
             corners.size(),
             texture_bytes(&cb_buf),
             texture_bytes(&tr),
@@ -1311,8 +1299,6 @@ impl Renderer {
         Ok(GpuObject {
             vertices: vb,
             triangles: ib,
-            positions,
-            indices: index_buffer,
             corners,
             core_sh: cb_buf,
             transfer: tr,
@@ -1646,9 +1632,8 @@ impl Renderer {
                 pass.set_pipeline(&self.shadow);
                 pass.set_bind_group(0, &raster_bg, &[]);
                 pass.set_bind_group(1, &pass_bg, &[]);
-                pass.set_vertex_buffer(0, object.positions.slice(..));
-                pass.set_index_buffer(object.indices.slice(..), wgpu::IndexFormat::Uint32);
-                pass.draw_indexed(0..draw, 0, 0..1);
+                pass.set_vertex_buffer(0, object.corners.slice(..));
+                pass.draw(0..draw, 0..1);
             }
         }
         // (3) visibility, clearing the frame.
@@ -1746,7 +1731,14 @@ impl Renderer {
                 label: Some("srtf resolve"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&material.resolve[Shading::of(local, shadows) as usize]);
+            let shading = Shading::of(local, shadows);
+            let lights = if local { params.lights.len().min(MAX_LIGHTS) as u32 } else { 1 };
+            let pipeline = if lights == 1 {
+                material.resolve[shading as usize].clone()
+            } else {
+                self.resolve_pipeline(device, material.layout, shading, lights)?
+            };
+            pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &resolve_bg, &[]);
             pass.set_bind_group(1, &material.bind_group, &[]);
             pass.dispatch_workgroups_indirect(&targets.covered, 0);
