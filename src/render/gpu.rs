@@ -36,12 +36,18 @@
 //!   a switch on a value read from a buffer, and keeps loops over such
 //!   counts rolled. Hence the compaction (an early return on background
 //!   pixels saved nothing: every pixel paid for the whole shading), and
-//!   shading pipelines per material layout and mode ([`GpuMaterial`] holds
-//!   three: local, local with shadows, environment): the layout (grid,
-//!   terms, formats) and the mode enter `resolve.wgsl` as override
-//!   constants, so that the decode is one case, the loops unroll, and a
-//!   local frame does not run the environment's code masked off (it did
-//!   while the mode was a frame value: 23 % of a local frame).
+//!   shading pipelines per material layout, mode and light count
+//!   ([`GpuMaterial`] holds three for one light: local, local with shadows,
+//!   environment; the renderer builds others on first use): the layout
+//!   (grid, terms, formats, tile), the mode and the light count enter
+//!   `resolve.wgsl` as override constants, so that the decode is one case,
+//!   the loops unroll, and a local frame does not run the environment's
+//!   code masked off (it did while the mode was a frame value: 23 % of a
+//!   local frame). A storage-buffer load is a loop over the lanes even
+//!   where all read one value, so the shading pass reads none: the frame
+//!   and the list's length come as uniforms (read only in arithmetic:
+//!   llvmpipe compiles a variant of a shader per value of a uniform that
+//!   steers control flow), the covered pixels as a texture.
 //! - **Linear textures read with texel fetches, never the sampler.**
 //!   Every lookup of the SRTF is an explicit blend over the hemisphere
 //!   grid's samples ([`Interpolation`]: piecewise linear, three taps, by
@@ -913,8 +919,9 @@ impl Renderer {
         })
     }
 
-    /// The shading pipeline for materials of `layout` (built on first use;
-    /// a compile on llvmpipe takes about a second).
+    /// The shading pipeline for materials of `layout` and frames of
+    /// `lights` lights (built on first use; a compile on llvmpipe takes
+    /// about a second).
     fn resolve_pipeline(
         &self,
         device: &wgpu::Device,
