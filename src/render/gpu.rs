@@ -44,10 +44,11 @@
 //!   the loops unroll, and a local frame does not run the environment's
 //!   code masked off (it did while the mode was a frame value: 23 % of a
 //!   local frame). A storage-buffer load is a loop over the lanes even
-//!   where all read one value, so the shading pass reads none: the frame
-//!   and the list's length come as uniforms (read only in arithmetic:
-//!   llvmpipe compiles a variant of a shader per value of a uniform that
-//!   steers control flow), the covered pixels as a texture.
+//!   where all read one value, so the shading pass's local mode reads none
+//!   (the environment's one is its count of transfer rows, which steers a
+//!   branch): the frame and the list's length come as uniforms (read only
+//!   in arithmetic: llvmpipe compiles a variant of a shader per value of a
+//!   uniform that steers control flow), the covered pixels as a texture.
 //! - **Linear textures read with texel fetches, never the sampler.**
 //!   Every lookup of the SRTF is an explicit blend over the hemisphere
 //!   grid's samples ([`Interpolation`]: piecewise linear, three taps, by
@@ -1363,7 +1364,13 @@ impl Renderer {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let list_rows = (width as usize * height as usize).div_ceil(LINEAR_WIDTH).max(1) as u32;
+        let pixels = width as usize * height as usize;
+        let list_rows = linear_rows(pixels, device.limits().max_texture_dimension_2d as usize).map_err(|most| {
+            invalid(
+                "width",
+                format!("a {width} x {height} frame has {pixels} pixels, more than the {most} this device's largest texture lists"),
+            )
+        })? as u32;
         let covered_pixels = device.create_texture(&texture_2d(
             "srtf covered pixels",
             LINEAR_WIDTH as u32,
