@@ -1327,10 +1327,11 @@ impl Renderer {
 
     fn targets(
         &self,
-        device: &wgpu::Device,
+        ctx: &GpuContext,
         width: u32,
         height: u32,
     ) -> Result<std::sync::MutexGuard<'_, Option<Targets>>, RenderError> {
+        let device = &ctx.device;
         let mut guard = self.targets.lock().unwrap_or_else(|e| e.into_inner());
         if guard.as_ref().is_some_and(|t| t.width == width && t.height == height) {
             return Ok(guard);
@@ -1364,20 +1365,18 @@ impl Renderer {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let pixels = width as usize * height as usize;
-        let list_rows = linear_rows(pixels, device.limits().max_texture_dimension_2d as usize).map_err(|most| {
-            invalid(
-                "width",
-                format!("a {width} x {height} frame has {pixels} pixels, more than the {most} this device's largest texture lists"),
-            )
-        })? as u32;
-        let covered_pixels = device.create_texture(&texture_2d(
+        // One texel a pixel; a frame too large for the device's largest
+        // texture is refused with a message.
+        let covered_pixels = linear_texture(
+            ctx,
             "srtf covered pixels",
-            LINEAR_WIDTH as u32,
-            list_rows,
             wgpu::TextureFormat::R32Uint,
             U::STORAGE_BINDING | U::TEXTURE_BINDING,
-        ));
+            width as usize * height as usize,
+            None,
+            "width",
+            &format!("the covered pixels of a {width} x {height} frame"),
+        )?;
         *guard = Some(Targets {
             width,
             height,
@@ -1541,7 +1540,7 @@ impl Renderer {
             contents: bytemuck::cast_slice(&lighting),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        let targets_guard = self.targets(device, w, h)?;
+        let targets_guard = self.targets(ctx, w, h)?;
         let targets = targets_guard.as_ref().expect("just created");
         let layers = if shadows { params.lights.len() as u32 } else { 1 };
         let mut shadow_guard = self.shadow_maps(device, side, layers);
@@ -1741,10 +1740,8 @@ impl Renderer {
                     targets.covered_count.as_entire_binding(),
                 ]),
             });
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("srtf resolve"),
-                timestamp_writes: None,
-            });
+            // The material's one-light pipeline, or one for this light count
+            // (compiled on its first frame).
             let shading = Shading::of(local, shadows);
             let lights = if local { params.lights.len().min(MAX_LIGHTS) as u32 } else { 1 };
             let pipeline = if lights == 1 {
@@ -1752,6 +1749,10 @@ impl Renderer {
             } else {
                 self.resolve_pipeline(device, material.layout, shading, lights)?
             };
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("srtf resolve"),
+                timestamp_writes: None,
+            });
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &resolve_bg, &[]);
             pass.set_bind_group(1, &material.bind_group, &[]);
