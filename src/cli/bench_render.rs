@@ -42,6 +42,10 @@ pub struct Args {
     /// Frame size, pixels.
     #[arg(long, default_value_t = 512)]
     pub size: u32,
+    /// The directional light's direction (towards the light), world
+    /// coordinates.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_values_t = [0.5, 0.8, 0.6])]
+    pub light: Vec<f64>,
     /// Frames timed per variant.
     #[arg(long, default_value_t = 20)]
     pub frames: usize,
@@ -169,13 +173,16 @@ pub fn run(a: Args) -> Result<()> {
             return Err(anyhow!("unknown mode {m:?}"));
         }
     }
+    if a.light.len() != 3 || a.light.iter().any(|x| !x.is_finite()) || a.light.iter().all(|&x| x == 0.0) {
+        return Err(anyhow!("--light takes three finite numbers, not all zero: x,y,z"));
+    }
     // A sky with a warm sun patch, as in the GPU tests.
     let sun = SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.2, half_phi: 0.3, radiance: 20.0 };
     let env = project(&synthetic_sky(128, 64, sun), &EnvSettings::default())?;
     let gpu = Gpu::start(&GpuOptions::default())?;
     let info = gpu.adapter_info().clone();
     let camera = framing_camera(&object.mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y);
-    let sun = DirectionalLight { direction: DVec3::new(0.5, 0.8, 0.6), irradiance: [1.0; 3] };
+    let sun = DirectionalLight { direction: DVec3::from_slice(&a.light), irradiance: [1.0; 3] };
     println!(
         "adapter: {} ({:?}, {:?}); {} vertices, {} triangles; {}x{} frames; {} CPU threads",
         info.name,
@@ -197,9 +204,9 @@ pub fn run(a: Args) -> Result<()> {
         println!("|---|---|---|---|---|");
     } else {
         println!(
-            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin | vs bilinear CPU twin |"
+            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin | vs bilinear CPU twin | shadow error |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     }
     for (name, material) in variants {
         let material = Arc::new(material);
@@ -263,11 +270,36 @@ pub fn run(a: Args) -> Result<()> {
                 }
                 (num / den).sqrt()
             };
-            let twin_err = rel_rms(&cpu::render_with(&object, &material, &params, interp)?);
+            let twin = cpu::render_with(&object, &material, &params, interp)?;
+            let twin_err = rel_rms(&twin);
             let bilinear_err = if interp == Interpolation::BILINEAR {
                 twin_err
             } else {
                 rel_rms(&cpu::render_with(&object, &material, &params, Interpolation::BILINEAR)?)
+            };
+            // The shadow map's own error, as a share of pixels: a covered
+            // pixel is in shadow where shadows change its value by more
+            // than 1 % (the twin's shadow rays, the GPU's map); the share is
+            // of the pixels either puts in shadow that the other does not.
+            let shadow_err = if shadows {
+                let mut unshadowed = params.clone();
+                unshadowed.shadows = false;
+                let twin_lit = cpu::render_with(&object, &material, &unshadowed, interp)?;
+                let gpu_lit = frame(&resident, &unshadowed)??;
+                let in_shadow = |lit: &srtf::Rgb, shadowed: &srtf::Rgb| {
+                    let (d, l) = (0..3).fold((0f32, 0f32), |(d, l), k| (d.max(lit[k] - shadowed[k]), l.max(lit[k])));
+                    d > 0.01 * l
+                };
+                let (mut either, mut differ) = (0usize, 0usize);
+                for i in 0..twin.image.data.len() {
+                    let t = in_shadow(&twin_lit.image.data[i], &twin.image.data[i]);
+                    let g = in_shadow(&gpu_lit.image.data[i], &first.image.data[i]);
+                    either += (t || g) as usize;
+                    differ += (t != g) as usize;
+                }
+                format!("{:.1} % of {either} px", 100.0 * differ as f64 / either.max(1) as f64)
+            } else {
+                "-".into()
             };
             let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
             // Frame n's parameters: the camera turned by n x `orbit_deg`
@@ -319,7 +351,7 @@ pub fn run(a: Args) -> Result<()> {
             encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
             let fps = a.frames as f64 / t.elapsed().as_secs_f64();
             println!(
-                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} | {:.1e} |",
+                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} | {:.1e} | {shadow_err} |",
                 resident.1.bytes,
                 resident.2.bytes,
                 percentile(&mut render, 0.5),
