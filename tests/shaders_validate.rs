@@ -76,3 +76,167 @@ fn an_invalid_shader_is_reported() {
     assert!(validate("bad.wgsl", "fn f( {").is_err());
     assert!(validate("good.wgsl", "fn f() -> f32 { return 1.0; }").is_ok());
 }
+
+/// `source` without its comments.
+fn strip_comments(source: &str) -> String {
+    let mut out = String::with_capacity(source.len());
+    let mut rest = source;
+    while let Some(i) = rest.find('/') {
+        out.push_str(&rest[..i]);
+        let tail = &rest[i..];
+        if tail.starts_with("//") {
+            rest = tail.find('\n').map_or("", |j| &tail[j..]);
+        } else if tail.starts_with("/*") {
+            rest = tail.find("*/").map_or("", |j| &tail[j + 2..]);
+        } else {
+            out.push('/');
+            rest = &tail[1..];
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
+fn is_ident_char(c: char) -> bool {
+    c.is_ascii_alphanumeric() || c == '_'
+}
+
+/// Byte offsets of `word` as a whole identifier in `s`.
+fn word_at(s: &str, word: &str) -> Vec<usize> {
+    s.match_indices(word)
+        .map(|(i, _)| i)
+        .filter(|&i| {
+            let before = s[..i].chars().next_back().is_none_or(|c| !is_ident_char(c));
+            let after = s[i + word.len()..].chars().next().is_none_or(|c| !is_ident_char(c));
+            before && after
+        })
+        .collect()
+}
+
+/// The text between the bracket that opens at `open` and its match.
+fn bracketed(s: &str, open: usize, l: char, r: char) -> Option<&str> {
+    let mut depth = 0;
+    for (i, c) in s[open..].char_indices() {
+        if c == l {
+            depth += 1;
+        } else if c == r {
+            depth -= 1;
+            if depth == 0 {
+                return Some(&s[open + 1..open + i]);
+            }
+        }
+    }
+    None
+}
+
+/// What makes a loop of `source` other than counted: each `for` must be
+/// `for (var i = START; i < BOUND; i++)` (or `<=`), BOUND made of literals,
+/// operators and identifiers declared `const` or `override`, and its body
+/// must not assign `i`; `loop` and `while` are refused. (What
+/// `srtf::gpu::shaders::COUNTED_LOOPS` promises.)
+fn uncounted_loops(source: &str) -> Vec<String> {
+    let s = strip_comments(source);
+    let mut problems = Vec::new();
+    for word in ["loop", "while"] {
+        if !word_at(&s, word).is_empty() {
+            problems.push(format!("a `{word}` statement"));
+        }
+    }
+    let declared = |name: &str| {
+        ["const", "override"].iter().any(|kw| word_at(&s, name).iter().any(|&i| s[..i].trim_end().ends_with(kw)))
+    };
+    for at in word_at(&s, "for") {
+        let Some(open) = s[at..].find('(').map(|j| at + j) else {
+            problems.push("a `for` without a header".into());
+            continue;
+        };
+        let header = bracketed(&s, open, '(', ')').unwrap_or("");
+        let parts: Vec<&str> = header.split(';').map(str::trim).collect();
+        let describe = format!("`for ({header})`");
+        if parts.len() != 3 {
+            problems.push(format!("{describe}: not init; condition; step"));
+            continue;
+        }
+        let Some(name) = parts[0]
+            .strip_prefix("var ")
+            .and_then(|r| r.split(['=', ':']).next())
+            .map(str::trim)
+            .filter(|n| !n.is_empty() && n.chars().all(is_ident_char))
+        else {
+            problems.push(format!("{describe}: the counter is not a new `var`"));
+            continue;
+        };
+        let bound = parts[1]
+            .strip_prefix(name)
+            .map(str::trim_start)
+            .and_then(|r| r.strip_prefix("<=").or_else(|| r.strip_prefix('<')))
+            .filter(|r| !r.starts_with('='));
+        match bound {
+            None => problems.push(format!("{describe}: the condition is not `{name} < BOUND`")),
+            Some(bound) => {
+                let mut ident = String::new();
+                for c in bound.chars().chain(std::iter::once(' ')) {
+                    if is_ident_char(c) {
+                        ident.push(c);
+                        continue;
+                    }
+                    let literal = ident.chars().next().is_some_and(|c| c.is_ascii_digit());
+                    if !ident.is_empty() && !literal && !declared(&ident) {
+                        problems.push(format!("{describe}: `{ident}` in the bound is not a const or override"));
+                    }
+                    if !(c.is_whitespace() || "+-*/()".contains(c)) {
+                        problems.push(format!("{describe}: `{c}` in the bound"));
+                    }
+                    ident.clear();
+                }
+            }
+        }
+        if parts[2] != format!("{name}++") {
+            problems.push(format!("{describe}: the step is not `{name}++`"));
+        }
+        let after = open + header.len() + 2;
+        let Some(body) = s[after..].find('{').and_then(|j| bracketed(&s, after + j, '{', '}')) else {
+            problems.push(format!("{describe}: no body"));
+            continue;
+        };
+        for i in word_at(body, name) {
+            let next = body[i + name.len()..].trim_start();
+            let assigned = ["++", "--", "+=", "-=", "*=", "/=", "%=", "&=", "|=", "^=", "<<=", ">>="]
+                .iter()
+                .any(|op| next.starts_with(op))
+                || (next.starts_with('=') && !next.starts_with("=="))
+                || body[..i].trim_end().ends_with('&');
+            if assigned {
+                problems.push(format!("{describe}: the body changes `{name}`"));
+            }
+        }
+    }
+    problems
+}
+
+#[test]
+fn files_compiled_without_loop_bounding_have_only_counted_loops() {
+    // The check must be able to fail.
+    let bad = [
+        ("fn f() { loop { break; } }", "a `loop`"),
+        ("fn f() { var i = 0u; while i < 4u { i++; } }", "a `while`"),
+        ("struct F { n: u32 } var<private> frame: F; fn f() { for (var i = 0u; i < frame.n; i++) {} }", "not a const"),
+        ("const N: u32 = 4u; fn f() { for (var i = 0u; i < N; i++) { i = 0u; } }", "changes"),
+        ("const N: u32 = 4u; fn f() { for (var i = 0u; i < N; i += 2u) {} }", "step"),
+        ("const N: u32 = 4u; fn f() { for (var i = 0u; N > i; i++) {} }", "condition"),
+    ];
+    for (source, why) in bad {
+        let problems = uncounted_loops(source);
+        assert!(problems.iter().any(|p| p.contains(why)), "{source:?}: expected {why:?}, got {problems:?}");
+    }
+    let good = "const N: u32 = 4u; override M: u32 = 2u;\n// a comment: loop while\nfn f() -> u32 { var s = 0u;\n for (var i = 1u; i < (N + M) / 2u; i++) { for (var j = 0u; j <= M; j++) { s += i * j; } }\n return s; }";
+    assert_eq!(uncounted_loops(good), Vec::<String>::new());
+    assert!(!shaders::COUNTED_LOOPS.is_empty());
+    for name in shaders::COUNTED_LOOPS {
+        let source = shaders::compose(name).unwrap();
+        let loops = word_at(&strip_comments(&source), "for").len();
+        let problems = uncounted_loops(&source);
+        assert!(problems.is_empty(), "{name}: loops that naga's bounding must keep:\n{}", problems.join("\n"));
+        println!("{name}: {loops} counted loops");
+    }
+}

@@ -49,6 +49,12 @@ pub enum ShaderError {
         /// The chain of imports, `a -> b -> a`.
         chain: String,
     },
+    /// [`module_counted_loops`] asked for a file not in [`COUNTED_LOOPS`].
+    #[error("shader {name:?} is not one of srtf::gpu::shaders::COUNTED_LOOPS: its loops keep naga's bounding")]
+    Uncounted {
+        /// The requested path.
+        name: String,
+    },
 }
 
 /// The raw source of one file (imports not expanded).
@@ -111,6 +117,37 @@ pub fn module(device: &wgpu::Device, name: &str) -> Result<wgpu::ShaderModule, S
         label: Some(name),
         source: wgpu::ShaderSource::Wgsl(source.into()),
     }))
+}
+
+/// The files whose every loop counts up by one to a bound that the loop
+/// does not change (`for (var i = ...; i < BOUND; i++)`, `BOUND` built
+/// from literals and override constants; no `loop` or `while`), which the
+/// `shaders_validate` test checks: [`module_counted_loops`] compiles them
+/// without naga's loop bounding.
+pub const COUNTED_LOOPS: &[&str] = &["render/resolve.wgsl"];
+
+/// [`module`] without naga's loop bounding, for a file of
+/// [`COUNTED_LOOPS`]. The bounding guards against a loop that never ends
+/// (a driver may then assume it unreachable); it adds a second counter and
+/// exit to every loop, which kept llvmpipe from unrolling the shading pass's
+/// loops over view taps and lights: with it the pass took about a sixth more
+/// CPU time (BENCHMARKS.md, "Session 16"). A counted loop ends by
+/// construction; every other runtime check (bounds, integer division)
+/// stays.
+pub fn module_counted_loops(device: &wgpu::Device, name: &str) -> Result<wgpu::ShaderModule, ShaderError> {
+    if !COUNTED_LOOPS.contains(&name) {
+        return Err(ShaderError::Uncounted { name: name.to_owned() });
+    }
+    let source = compose(name)?;
+    let mut checks = wgpu::ShaderRuntimeChecks::checked();
+    checks.force_loop_bounding = false;
+    let desc = wgpu::ShaderModuleDescriptor { label: Some(name), source: wgpu::ShaderSource::Wgsl(source.into()) };
+    // SAFETY: the one check turned off is the loop bounding, and every loop
+    // of a COUNTED_LOOPS file ends after at most its constant bound's
+    // iterations (`tests/shaders_validate.rs` checks their form).
+    #[allow(unsafe_code)]
+    let module = unsafe { device.create_shader_module_trusted(desc, checks) };
+    Ok(module)
 }
 
 #[cfg(test)]

@@ -897,7 +897,7 @@ impl Renderer {
         };
         let vertex = compute("render/vertex.wgsl", "srtf vertex pass", &[&vertex_layout], &[])?;
         let compact = compute("render/compact.wgsl", "srtf compaction", &[&compact_layout], &[])?;
-        let resolve_module = shaders::module(device, "render/resolve.wgsl")?;
+        let resolve_module = shaders::module_counted_loops(device, "render/resolve.wgsl")?;
         let resolve_pipeline_layout = pipeline_layout("srtf resolve", &[&resolve_layout, &material_layout]);
         Ok(Renderer {
             raster,
