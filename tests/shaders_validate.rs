@@ -85,7 +85,9 @@ fn strip_comments(source: &str) -> String {
         out.push_str(&rest[..i]);
         let tail = &rest[i..];
         if tail.starts_with("//") {
-            rest = tail.find('\n').map_or("", |j| &tail[j..]);
+            // A line comment ends where naga's lexer ends one.
+            let end = ['\n', '\r', '\u{0B}', '\u{0C}', '\u{85}', '\u{2028}', '\u{2029}'];
+            rest = tail.find(end).map_or("", |j| &tail[j..]);
         } else if tail.starts_with("/*") {
             rest = tail.find("*/").map_or("", |j| &tail[j + 2..]);
         } else {
@@ -130,10 +132,14 @@ fn bracketed(s: &str, open: usize, l: char, r: char) -> Option<&str> {
 }
 
 /// What makes a loop of `source` other than counted: each `for` must be
-/// `for (var i = START; i < BOUND; i++)` (or `<=`), BOUND made of literals,
-/// operators and identifiers declared `const` or `override`, and its body
-/// must not assign `i`; `loop` and `while` are refused. (What
-/// `srtf::gpu::shaders::COUNTED_LOOPS` promises.)
+/// `for (var i = START; i < BOUND; i++)` (`<` only: with `<=` a bound of
+/// the type's largest value never ends), BOUND made of literals, operators
+/// and identifiers declared `const` or `override` and never as a `var` or
+/// `let`, and its body must not assign `i` or take its address (through
+/// parentheses too); `loop` and `while` are refused. So the counter rises
+/// by one an iteration, nothing else writes it, and the test turns false
+/// within 2^32 iterations. (What `srtf::gpu::shaders::COUNTED_LOOPS`
+/// promises.) A text check, erring on the side of refusing.
 fn uncounted_loops(source: &str) -> Vec<String> {
     let s = strip_comments(source);
     let mut problems = Vec::new();
@@ -142,8 +148,20 @@ fn uncounted_loops(source: &str) -> Vec<String> {
             problems.push(format!("a `{word}` statement"));
         }
     }
+    // The keyword before an occurrence of `name` (`const N`, `var N`,
+    // `var<private> N`), if any.
+    let keyword_before = |i: usize| {
+        let before = s[..i].trim_end();
+        let before = match before.strip_suffix('>') {
+            Some(b) => b.rfind('<').map_or(before, |j| b[..j].trim_end()),
+            None => before,
+        };
+        let start = before.rfind(|c: char| !is_ident_char(c)).map_or(0, |j| j + 1);
+        &before[start..]
+    };
     let declared = |name: &str| {
-        ["const", "override"].iter().any(|kw| word_at(&s, name).iter().any(|&i| s[..i].trim_end().ends_with(kw)))
+        let kws: Vec<&str> = word_at(&s, name).into_iter().map(keyword_before).collect();
+        kws.iter().any(|k| ["const", "override"].contains(k)) && !kws.iter().any(|k| ["var", "let"].contains(k))
     };
     for at in word_at(&s, "for") {
         let Some(open) = s[at..].find('(').map(|j| at + j) else {
@@ -169,8 +187,8 @@ fn uncounted_loops(source: &str) -> Vec<String> {
         let bound = parts[1]
             .strip_prefix(name)
             .map(str::trim_start)
-            .and_then(|r| r.strip_prefix("<=").or_else(|| r.strip_prefix('<')))
-            .filter(|r| !r.starts_with('='));
+            .and_then(|r| r.strip_prefix('<'))
+            .filter(|r| !r.starts_with('=') && !r.starts_with('<'));
         match bound {
             None => problems.push(format!("{describe}: the condition is not `{name} < BOUND`")),
             Some(bound) => {
@@ -200,12 +218,15 @@ fn uncounted_loops(source: &str) -> Vec<String> {
             continue;
         };
         for i in word_at(body, name) {
-            let next = body[i + name.len()..].trim_start();
+            // Past closing parentheses (`(i) = 0u` assigns `i`); before
+            // opening ones (`&(i)` takes its address).
+            let next = body[i + name.len()..].trim_start_matches(|c: char| c == ')' || c.is_whitespace());
+            let prev = body[..i].trim_end_matches(|c: char| c == '(' || c.is_whitespace());
             let assigned = ["++", "--", "+=", "-=", "*=", "/=", "%=", "&=", "|=", "^=", "<<=", ">>="]
                 .iter()
                 .any(|op| next.starts_with(op))
                 || (next.starts_with('=') && !next.starts_with("=="))
-                || body[..i].trim_end().ends_with('&');
+                || (prev.ends_with('&') && !prev.ends_with("&&"));
             if assigned {
                 problems.push(format!("{describe}: the body changes `{name}`"));
             }
@@ -224,12 +245,20 @@ fn files_compiled_without_loop_bounding_have_only_counted_loops() {
         ("const N: u32 = 4u; fn f() { for (var i = 0u; i < N; i++) { i = 0u; } }", "changes"),
         ("const N: u32 = 4u; fn f() { for (var i = 0u; i < N; i += 2u) {} }", "step"),
         ("const N: u32 = 4u; fn f() { for (var i = 0u; N > i; i++) {} }", "condition"),
+        ("fn f() { for (var i = 0u; i <= 4294967295u; i++) {} }", "condition"),
+        ("const N: u32 = 4u; fn f() { for (var i = 0u; i < N; i++) { (i) = 0u; } }", "changes"),
+        (
+            "fn g(p: ptr<function, u32>) {} const N: u32 = 4u; fn f() { for (var i = 0u; i < N; i++) { g(&(i)); } }",
+            "changes",
+        ),
+        ("const N: u32 = 4u; fn f() { var N = 2u; for (var i = 0u; i < N; i++) { N++; } }", "not a const"),
+        ("fn f() { // note\rloop { break; } }", "a `loop`"),
     ];
     for (source, why) in bad {
         let problems = uncounted_loops(source);
         assert!(problems.iter().any(|p| p.contains(why)), "{source:?}: expected {why:?}, got {problems:?}");
     }
-    let good = "const N: u32 = 4u; override M: u32 = 2u;\n// a comment: loop while\nfn f() -> u32 { var s = 0u;\n for (var i = 1u; i < (N + M) / 2u; i++) { for (var j = 0u; j <= M; j++) { s += i * j; } }\n return s; }";
+    let good = "const N: u32 = 4u; override M: u32 = 2u;\n// a comment: loop while\nfn f() -> u32 { var s = 0u;\n for (var i = 1u; i < (N + M) / 2u; i++) { for (var j = 0u; j < M; j++) { s += max(i, 1u) * (j) + select(0u, 1u, s > 0u && (i == j)); } }\n return s; }";
     assert_eq!(uncounted_loops(good), Vec::<String>::new());
     assert!(!shaders::COUNTED_LOOPS.is_empty());
     for name in shaders::COUNTED_LOOPS {

@@ -92,6 +92,10 @@ override SHADOWS: bool = false;
 // builds the one-light pipelines with the material and the others when a
 // frame first asks for them): the light loop unrolls, where a count loaded
 // from `frame` was a per-lane loop of loads and kept the loop rolled.
+// (Unrolling also needs naga's loop bounding off, which this file is
+// compiled without: `srtf::gpu::shaders::module_counted_loops`. So every
+// loop here must stay counted, `for (var i = ..; i < CONSTANT; i++)` with
+// nothing else writing `i`, as the `shaders_validate` test checks.)
 override LIGHTS: u32 = 1u;
 
 // The material's layout (`Material`'s grid, terms, formats and scalars),

@@ -17,7 +17,10 @@
 //!
 //! A new `.wgsl` file must be added to [`FILES`]; the `shaders_validate` test
 //! fails on any file under `shaders/` that is missing there, and validates the
-//! composed source of every file with naga (no GPU needed).
+//! composed source of every file with naga (no GPU needed). Files listed in
+//! [`COUNTED_LOOPS`] are compiled without naga's loop bounding
+//! ([`module_counted_loops`]) and the same test holds their loops to the
+//! counted form.
 
 /// Every WGSL file, as (path relative to `shaders/`, source text).
 pub const FILES: &[(&str, &str)] = &[
@@ -63,7 +66,8 @@ pub fn raw(name: &str) -> Result<&'static str, ShaderError> {
 }
 
 /// The source of `name` with its imports expanded from [`FILES`]: what is
-/// handed to naga and to `wgpu::Device::create_shader_module`.
+/// handed to naga and to `wgpu::Device::create_shader_module` (through
+/// [`module`], or [`module_counted_loops`]).
 pub fn compose(name: &str) -> Result<String, ShaderError> {
     compose_with(name, &|n| raw(n).ok().map(str::to_owned))
 }
@@ -119,19 +123,21 @@ pub fn module(device: &wgpu::Device, name: &str) -> Result<wgpu::ShaderModule, S
     }))
 }
 
-/// The files whose every loop counts up by one to a bound that the loop
-/// does not change (`for (var i = ...; i < BOUND; i++)`, `BOUND` built
-/// from literals and override constants; no `loop` or `while`), which the
-/// `shaders_validate` test checks: [`module_counted_loops`] compiles them
-/// without naga's loop bounding.
+/// The files whose every loop (their imports' included) is counted: `for
+/// (var i = START; i < BOUND; i++)` with `BOUND` built from literals and
+/// `const` or `override` names, and nothing else writing `i`; no `loop` or
+/// `while`. The `shaders_validate` test checks their composed source;
+/// [`module_counted_loops`] compiles them without naga's loop bounding. A
+/// loop added to such a file must keep that form.
 pub const COUNTED_LOOPS: &[&str] = &["render/resolve.wgsl"];
 
 /// [`module`] without naga's loop bounding, for a file of
 /// [`COUNTED_LOOPS`]. The bounding guards against a loop that never ends
 /// (a driver may then assume it unreachable); it adds a second counter and
 /// exit to every loop, which kept llvmpipe from unrolling the shading pass's
-/// loops over view taps and lights: with it the pass took about a sixth more
-/// CPU time (BENCHMARKS.md, "Session 16"). A counted loop ends by
+/// loops over view taps and lights, whose bounds are override constants:
+/// shadowed local frames took about 8 ms more CPU with it, an eighth of
+/// a frame (BENCHMARKS.md, "Session 16"). A counted loop ends by
 /// construction; every other runtime check (bounds, integer division)
 /// stays.
 pub fn module_counted_loops(device: &wgpu::Device, name: &str) -> Result<wgpu::ShaderModule, ShaderError> {
@@ -142,9 +148,11 @@ pub fn module_counted_loops(device: &wgpu::Device, name: &str) -> Result<wgpu::S
     let mut checks = wgpu::ShaderRuntimeChecks::checked();
     checks.force_loop_bounding = false;
     let desc = wgpu::ShaderModuleDescriptor { label: Some(name), source: wgpu::ShaderSource::Wgsl(source.into()) };
-    // SAFETY: the one check turned off is the loop bounding, and every loop
-    // of a COUNTED_LOOPS file ends after at most its constant bound's
-    // iterations (`tests/shaders_validate.rs` checks their form).
+    // SAFETY: the one check turned off is the loop bounding. In a
+    // COUNTED_LOOPS file each loop's counter rises by one an iteration,
+    // nothing else writes it, and `i < BOUND` (BOUND fixed per pipeline)
+    // turns false within 2^32 iterations, so every loop ends. That form is
+    // enforced by the `shaders_validate` test, not here.
     #[allow(unsafe_code)]
     let module = unsafe { device.create_shader_module_trusted(desc, checks) };
     Ok(module)

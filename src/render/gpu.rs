@@ -41,7 +41,8 @@
 //!   environment; the renderer builds others on first use): the layout
 //!   (grid, terms, formats, tile), the mode and the light count enter
 //!   `resolve.wgsl` as override constants, so that the decode is one case,
-//!   the loops unroll, and a local frame does not run the environment's
+//!   the loops unroll (with naga's loop bounding off for that file,
+//!   `shaders::module_counted_loops`: its extra exit kept them rolled), and a local frame does not run the environment's
 //!   code masked off (it did while the mode was a frame value: 23 % of a
 //!   local frame). A storage-buffer load is a loop over the lanes even
 //!   where all read one value, so the shading pass's local mode reads none
