@@ -5,7 +5,10 @@
 //! is one frame start to end; throughput runs frames back to back with the
 //! encode of frame `n` on another thread while frame `n + 1` renders (two
 //! frames in flight). Every frame is also checked against the CPU twin on
-//! the first frame of each variant, so a fast but wrong variant shows.
+//! the first frame of each variant, so a fast but wrong variant shows; with
+//! shadows, the `shadow error` column is the share of shadowed pixels on
+//! which the shadow map and the twin's shadow rays disagree (`--light`
+//! picks a light that casts shadows in view: the default casts few).
 
 use anyhow::{Context, Result, anyhow};
 use glam::DVec3;
@@ -277,30 +280,6 @@ pub fn run(a: Args) -> Result<()> {
             } else {
                 rel_rms(&cpu::render_with(&object, &material, &params, Interpolation::BILINEAR)?)
             };
-            // The shadow map's own error, as a share of pixels: a covered
-            // pixel is in shadow where shadows change its value by more
-            // than 1 % (the twin's shadow rays, the GPU's map); the share is
-            // of the pixels either puts in shadow that the other does not.
-            let shadow_err = if shadows {
-                let mut unshadowed = params.clone();
-                unshadowed.shadows = false;
-                let twin_lit = cpu::render_with(&object, &material, &unshadowed, interp)?;
-                let gpu_lit = frame(&resident, &unshadowed)??;
-                let in_shadow = |lit: &srtf::Rgb, shadowed: &srtf::Rgb| {
-                    let (d, l) = (0..3).fold((0f32, 0f32), |(d, l), k| (d.max(lit[k] - shadowed[k]), l.max(lit[k])));
-                    d > 0.01 * l
-                };
-                let (mut either, mut differ) = (0usize, 0usize);
-                for i in 0..twin.image.data.len() {
-                    let t = in_shadow(&twin_lit.image.data[i], &twin.image.data[i]);
-                    let g = in_shadow(&gpu_lit.image.data[i], &first.image.data[i]);
-                    either += (t || g) as usize;
-                    differ += (t != g) as usize;
-                }
-                format!("{:.1} % of {either} px", 100.0 * differ as f64 / either.max(1) as f64)
-            } else {
-                "-".into()
-            };
             let (mut render, mut readback, mut png, mut exr, mut total) = (vec![], vec![], vec![], vec![], vec![]);
             // Frame n's parameters: the camera turned by n x `orbit_deg`
             // (every timed loop below orbits alike), made before the loops
@@ -350,6 +329,32 @@ pub fn run(a: Args) -> Result<()> {
             drop(tx);
             encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
             let fps = a.frames as f64 / t.elapsed().as_secs_f64();
+            // The shadow map's own error, as a share of pixels (after the
+            // timed loops: the unshadowed frame changes the shadow maps'
+            // cache key, and the first timed frame would redraw them): a covered
+            // pixel is in shadow where shadows change its value by more
+            // than 1 % (the twin's shadow rays, the GPU's map); the share is
+            // of the pixels either puts in shadow that the other does not.
+            let shadow_err = if shadows {
+                let mut unshadowed = params.clone();
+                unshadowed.shadows = false;
+                let twin_lit = cpu::render_with(&object, &material, &unshadowed, interp)?;
+                let gpu_lit = frame(&resident, &unshadowed)??;
+                let in_shadow = |lit: &srtf::Rgb, shadowed: &srtf::Rgb| {
+                    let (d, l) = (0..3).fold((0f32, 0f32), |(d, l), k| (d.max(lit[k] - shadowed[k]), l.max(lit[k])));
+                    d > 0.01 * l
+                };
+                let (mut either, mut differ) = (0usize, 0usize);
+                for i in 0..twin.image.data.len() {
+                    let t = in_shadow(&twin_lit.image.data[i], &twin.image.data[i]);
+                    let g = in_shadow(&gpu_lit.image.data[i], &first.image.data[i]);
+                    either += (t || g) as usize;
+                    differ += (t != g) as usize;
+                }
+                format!("{:.1} % of {either} px", 100.0 * differ as f64 / either.max(1) as f64)
+            } else {
+                "-".into()
+            };
             println!(
                 "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} | {:.1e} | {shadow_err} |",
                 resident.1.bytes,
