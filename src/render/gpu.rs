@@ -42,9 +42,9 @@
 //!   (grid, terms, formats, tile), the mode and the light count enter
 //!   `resolve.wgsl` as override constants, so that the decode is one case,
 //!   the loops unroll (with naga's loop bounding off for that file,
-//!   `shaders::module_counted_loops`: its extra exit kept them rolled), and a local frame does not run the environment's
-//!   code masked off (it did while the mode was a frame value: 23 % of a
-//!   local frame). A storage-buffer load is a loop over the lanes even
+//!   `shaders::module_counted_loops`: its extra exit kept them rolled), and
+//!   a local frame does not run the environment's code masked off (it did
+//!   while the mode was a frame value: 23 % of a local frame). A storage-buffer load is a loop over the lanes even
 //!   where all read one value, so the shading pass's local mode reads none
 //!   (the environment's one is its count of transfer rows, which steers a
 //!   branch): the frame and the list's length come as uniforms (read only
@@ -445,9 +445,10 @@ pub struct Renderer {
     resolve_module: wgpu::ShaderModule,
     resolve_pipeline_layout: wgpu::PipelineLayout,
     interpolation: Interpolation,
-    /// Shading pipelines by material layout and variant (the override
-    /// constants of `resolve.wgsl`), built when a material of a new layout
-    /// is uploaded.
+    /// Shading pipelines by material layout, variant and light count (the
+    /// override constants of `resolve.wgsl`): the one-light ones built when
+    /// a material of a new layout is uploaded, others on the first frame
+    /// that asks.
     resolve_pipelines: Mutex<Vec<((MaterialLayout, Shading, u32), wgpu::ComputePipeline)>>,
     raster_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
@@ -1196,8 +1197,6 @@ impl Renderer {
                 VertexU { position_u: [p.x, p.y, p.z, uv.x], normal_v: [n.x, n.y, n.z, uv.y], tangent: t.to_array() }
             })
             .collect();
-        // Non-indexed draws read the corners through this list.
-        let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
         let nk = cb * cb;
         let core: Vec<[f32; 4]> = (0..nv * nk)
             .map(|i| {
@@ -1229,10 +1228,12 @@ impl Renderer {
         )?;
         // The draws' vertex buffer: read by the fixed-function vertex fetch,
         // which on llvmpipe copies a linear stream, where a fetch through
-        // `indices` from a storage buffer is two per-lane loops in the vertex
-        // stage, which runs on one thread.
-        let corner_positions: Vec<[f32; 4]> = indices
+        // the triangles' indices from a storage buffer is two per-lane loops
+        // in the vertex stage, which runs on one thread.
+        let corner_positions: Vec<[f32; 4]> = mesh
+            .triangles
             .iter()
+            .flatten()
             .map(|&i| {
                 let p = mesh.positions[i as usize];
                 [p.x, p.y, p.z, 1.0]
