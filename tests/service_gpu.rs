@@ -331,3 +331,59 @@ async fn an_abandoned_frame_is_skipped_by_the_renderer() {
     assert_eq!(metric(&srv, "srtf_frames_abandoned_total").await, Some(1.0));
     srv.stop().await;
 }
+
+/// Two devices: a frame goes to the least busy one (the first on a tie),
+/// so two frames submitted together render on both, each device uploads
+/// the assets it renders once, the resident bytes are both copies, and
+/// both devices give the same frame bit for bit (one driver, the same
+/// pipelines). Deterministic: `render` marks its device busy before it
+/// returns, so the second call picks the other device.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_devices_share_concurrent_frames_and_agree() {
+    use srtf::service::render::{Prepared, Ticket};
+    use std::sync::Arc;
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |c| c.gpu_devices = 2).await;
+    if !on_gpu(&srv, "two_devices_share_concurrent_frames_and_agree").await {
+        return;
+    }
+    let renderer = srv.service.state.renderer.clone();
+    assert_eq!(renderer.parallelism(), 2);
+    assert!(renderer.describe().ends_with(", 2 devices"), "{}", renderer.describe());
+    let (obj, _, cmp) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let store = srv.service.state.store.clone();
+    let (object, _) = srtf::object::ObjectAsset::decode(&store.read(AssetKind::Object, &obj).unwrap()).unwrap();
+    let (material, _) = srtf::compress::Compressed::decode(&store.read(AssetKind::Compressed, &cmp).unwrap()).unwrap();
+    let mut params = FrameParams::local(
+        srtf::render::framing_camera(&object.mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y),
+        96,
+        80,
+        DirectionalLight { direction: DVec3::new(0.5, 0.8, 0.6), irradiance: [2.0; 3] },
+    );
+    params.shadows = true;
+    let (object, material) = (Arc::new(object), Arc::new(material));
+    let metrics = srv.service.state.metrics.clone();
+    let prepared = || Prepared {
+        object_id: obj.clone(),
+        material_id: cmp.clone(),
+        object: object.clone(),
+        material: material.clone(),
+        params: params.clone(),
+        ticket: Ticket::new(Some(metrics.clone())),
+    };
+    // One frame alone: the first device.
+    let alone = renderer.render(prepared()).await.expect("a frame renders");
+    assert_eq!(metric(&srv, "srtf_gpu_uploads_total{kind=\"object\"}").await, Some(1.0));
+    let one_copy = renderer.resident_bytes();
+    // Two at once: the first device is free again, so the first goes there
+    // and the second to the other device, which uploads.
+    let (a, b) = (renderer.render(prepared()), renderer.render(prepared()));
+    let (a, b) = (a.await.expect("frame a"), b.await.expect("frame b"));
+    assert_eq!(metric(&srv, "srtf_gpu_uploads_total{kind=\"object\"}").await, Some(2.0), "one upload per device");
+    assert_eq!(metric(&srv, "srtf_gpu_uploads_total{kind=\"material\"}").await, Some(2.0));
+    assert_eq!(renderer.resident_bytes(), 2 * one_copy, "both copies are resident");
+    assert_eq!(metric(&srv, "srtf_gpu_resident_bytes").await, Some(2.0 * one_copy as f64));
+    assert!(alone.image.data.iter().any(|p| p[0] > 0.0), "the frame is lit");
+    assert!(alone.image.data == a.image.data && a.image.data == b.image.data, "the devices agree bit for bit");
+    srv.stop().await;
+}

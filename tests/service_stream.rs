@@ -130,3 +130,46 @@ async fn a_burst_is_answered_by_the_newest_request() {
     assert_eq!(p["code"], "websocket_required");
     srv.stop().await;
 }
+
+/// With two devices a stream renders two frames at once: a burst's frames
+/// reach both devices (each uploads the object), and the answers still
+/// keep the requests' order, the last request answered.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_renders_on_both_devices_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |c| c.gpu_devices = 2).await;
+    if !on_gpu(&srv, "a_stream_renders_on_both_devices_in_order").await {
+        return;
+    }
+    let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let ws_url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.expect("the stream connects");
+    // Frames of 256 x 256 take tens of ms on the software driver, requests
+    // arrive within a millisecond: the second starts while the first renders.
+    for seq in 1..=12u64 {
+        let req = json!({"seq": seq, "object": obj, "azimuth": seq as f64 * 5.0, "width": 256, "height": 256});
+        ws.send(Message::Text(req.to_string().into())).await.unwrap();
+    }
+    let mut answered = Vec::new();
+    let mut dropped = 0;
+    while answered.last() != Some(&12) {
+        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an answer within 60 s");
+        let Some(Ok(Message::Text(t))) = m else { panic!("the stream ended early after {answered:?}") };
+        let h: Value = serde_json::from_str(&t).unwrap();
+        assert_eq!(h["type"], "frame", "{h}");
+        dropped += h["dropped"].as_u64().unwrap();
+        answered.push(h["seq"].as_u64().unwrap());
+        assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))), "an image after each header");
+    }
+    eprintln!("answered {answered:?}, {dropped} dropped");
+    assert!(answered.windows(2).all(|w| w[0] < w[1]), "answers in request order: {answered:?}");
+    assert_eq!(answered.len() as u64 + dropped, 12);
+    assert!(answered.len() >= 2, "{answered:?}");
+    assert_eq!(
+        metric(&srv, "srtf_gpu_uploads_total{kind=\"object\"}").await,
+        Some(2.0),
+        "the stream's frames rendered on both devices"
+    );
+    ws.close(None).await.ok();
+    srv.stop().await;
+}

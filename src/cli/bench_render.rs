@@ -80,6 +80,15 @@ pub struct Args {
     /// frame that recomputes everything, as after every change of light.
     #[arg(long, default_value = "off", value_parser = ["on", "off"])]
     pub lighting_cache: String,
+    /// Also measure throughput on this many devices (each its own wgpu
+    /// instance and device thread, with the assets resident on each): frame
+    /// `n` renders on device `n mod N`, N frames in flight, encoded on
+    /// another thread, as the service does with `--devices N`. On the
+    /// software driver each device has its own queue thread and rasteriser
+    /// threads, so two devices overlap one frame's serial work with the
+    /// other's parallel work. 1: the one-device column only.
+    #[arg(long, default_value_t = 1)]
+    pub devices: usize,
 }
 
 /// CPU time of this process (every thread, the software driver's included),
@@ -182,8 +191,12 @@ pub fn run(a: Args) -> Result<()> {
     // A sky with a warm sun patch, as in the GPU tests.
     let sun = SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.2, half_phi: 0.3, radiance: 20.0 };
     let env = project(&synthetic_sky(128, 64, sun), &EnvSettings::default())?;
+    if !(1..=4).contains(&a.devices) {
+        return Err(anyhow!("--devices takes 1 to 4"));
+    }
     let gpu = Gpu::start(&GpuOptions::default())?;
     let info = gpu.adapter_info().clone();
+    let more: Vec<Gpu> = (1..a.devices).map(|_| Gpu::start(&GpuOptions::default())).collect::<Result<_, _>>()?;
     let camera = framing_camera(&object.mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y);
     let sun = DirectionalLight { direction: DVec3::from_slice(&a.light), irradiance: [1.0; 3] };
     println!(
@@ -206,10 +219,13 @@ pub fn run(a: Args) -> Result<()> {
         println!("| variant | mode | pass | CPU ms / frame | frame with the passes above left out |");
         println!("|---|---|---|---|---|");
     } else {
+        let n = a.devices;
+        let (multi, dashes) =
+            if n > 1 { (format!(" throughput fps, {n} devices |"), "---|") } else { (String::new(), "") };
         println!(
-            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps | CPU ms / frame | vs CPU twin | vs bilinear CPU twin | shadow error |"
+            "| variant | mode | GPU bytes (material, object) | upload ms | render ms (p50 / p90) | readback ms | PNG encode ms | EXR encode ms | latency ms | throughput fps |{multi} CPU ms / frame | vs CPU twin | vs bilinear CPU twin | shadow error |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|{dashes}---|---|---|---|");
     }
     for (name, material) in variants {
         let material = Arc::new(material);
@@ -221,18 +237,25 @@ pub fn run(a: Args) -> Result<()> {
             _ => Interpolation::default(),
         };
         let cache = a.lighting_cache == "on";
-        let upload = Instant::now();
-        let resident = gpu
-            .run(move |ctx| -> Result<_, srtf::render::RenderError> {
+        let make = |gpu: &Gpu, m2: Arc<Compressed>, o2: Arc<ObjectAsset>| -> Result<Resident> {
+            gpu.run(move |ctx| -> Result<_, srtf::render::RenderError> {
                 let r = Renderer::with_interpolation(&ctx.device, interp)?;
                 r.set_lighting_cache(cache);
                 let m = r.upload_material(ctx, &m2)?;
                 let o = r.upload_object(ctx, &o2)?;
                 Ok(Arc::new((r, m, o)))
             })?
-            .map_err(|e| anyhow!("{e}"))?;
+            .map_err(|e| anyhow!("{e}"))
+        };
+        let upload = Instant::now();
+        let resident = make(&gpu, m2, o2)?;
         // The material's upload compiles its shading pipelines.
         let upload_ms = upload.elapsed().as_secs_f64() * 1e3;
+        // The same on the other devices, device 0 first.
+        let mut devices: Vec<(&Gpu, Resident)> = vec![(&gpu, resident.clone())];
+        for g in &more {
+            devices.push((g, make(g, material.clone(), object.clone())?));
+        }
         for (key, mode_name, mode, shadows) in [
             ("shadows", "local, shadows", Mode::Local, true),
             ("local", "local, no shadows", Mode::Local, false),
@@ -329,6 +352,8 @@ pub fn run(a: Args) -> Result<()> {
             drop(tx);
             encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
             let fps = a.frames as f64 / t.elapsed().as_secs_f64();
+            let multi =
+                if devices.len() > 1 { format!(" {:.1} |", throughput(&devices, &orbit)?) } else { String::new() };
             // The shadow map's own error, as a share of pixels (after the
             // timed loops: the unshadowed frame changes the shadow maps'
             // cache key, and the first timed frame would redraw them): a covered
@@ -356,7 +381,7 @@ pub fn run(a: Args) -> Result<()> {
                 "-".into()
             };
             println!(
-                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {cpu_ms:.0} | {:.1e} | {:.1e} | {shadow_err} |",
+                "| {name} | {mode_name} | {} + {} | {upload_ms:.0} | {:.1} / {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |{multi} {cpu_ms:.0} | {:.1e} | {:.1e} | {shadow_err} |",
                 resident.1.bytes,
                 resident.2.bytes,
                 percentile(&mut render, 0.5),
@@ -382,6 +407,40 @@ pub fn run(a: Args) -> Result<()> {
 }
 
 type Resident = Arc<(Renderer, srtf::render::gpu::GpuMaterial, srtf::render::gpu::GpuObject)>;
+
+/// Frames per second of `orbit` on several devices: frame `n` renders on
+/// device `n mod N`, N frames in flight, each PNG-encoded on one encoder
+/// thread in frame order (the service's stream with N devices).
+fn throughput(devices: &[(&Gpu, Resident)], orbit: &[FrameParams]) -> Result<f64> {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Image>(1);
+    let encoder = std::thread::spawn(move || {
+        for img in rx {
+            let _ = encode_png(&img, 0.0);
+        }
+    });
+    // Warm up each device (its lighting cache, its first frame's allocations).
+    for (gpu, res) in devices {
+        let (res, p) = (res.clone(), orbit[0].clone());
+        drop(gpu.run(move |ctx| res.0.render(ctx, &res.1, &res.2, &p, false))??);
+    }
+    let t = Instant::now();
+    let mut in_flight = std::collections::VecDeque::new();
+    for (n, p) in orbit.iter().enumerate() {
+        let (gpu, res) = &devices[n % devices.len()];
+        let (res, p) = (res.clone(), p.clone());
+        in_flight.push_back(gpu.submit(move |ctx| res.0.render(ctx, &res.1, &res.2, &p, false))?);
+        if in_flight.len() == devices.len() {
+            let f = in_flight.pop_front().expect("N frames in flight").wait()??;
+            tx.send(f.image).map_err(|_| anyhow!("encoder stopped"))?;
+        }
+    }
+    for h in in_flight {
+        tx.send(h.wait()??.image).map_err(|_| anyhow!("encoder stopped"))?;
+    }
+    drop(tx);
+    encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
+    Ok(orbit.len() as f64 / t.elapsed().as_secs_f64())
+}
 
 /// Prints the CPU ms per frame of `params` with the passes left out one
 /// after the other, from the last pass to the first.

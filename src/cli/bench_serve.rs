@@ -45,12 +45,31 @@ pub struct Args {
     /// An object id already in `--data` (default: make the benchmark object).
     #[arg(long)]
     pub object: Option<String>,
+    /// A material asset file (`srtf precompute`) to put in the store, with
+    /// `--object-file`, instead of making the benchmark object.
+    #[arg(long, requires = "object_file", conflicts_with = "object")]
+    pub material_file: Option<std::path::PathBuf>,
+    /// An object asset file made with `--material-file` (`srtf object`;
+    /// e.g. the built-in 35k-vertex shape, the benchmark mesh).
+    #[arg(long, requires = "material_file")]
+    pub object_file: Option<std::path::PathBuf>,
+    /// Ask for shadow maps (the frame endpoint's `shadows`; local mode).
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub shadows: String,
+    /// Lighting: local (one directional light) or environment (the
+    /// synthetic sky of `srtf bench render`, put in the store as an EXR).
+    #[arg(long, default_value = "local", value_parser = ["local", "environment"])]
+    pub mode: String,
     /// Azimuth step between a client's frames, degrees (0: the same view every frame).
     #[arg(long, default_value_t = 3.0)]
     pub step_deg: f64,
-    /// Frames rendered at once by the service.
-    #[arg(long, default_value_t = 2)]
+    /// Frames rendered or encoded at once by the service.
+    #[arg(long, default_value_t = 3)]
     pub renders: usize,
+    /// The service's GPU devices (0: automatic, two on the software driver
+    /// with two cores or more, else one).
+    #[arg(long, default_value_t = 0)]
+    pub devices: usize,
     /// Open-loop clients instead: each sends a view this many times a
     /// second whatever comes back, as the browser client does while the
     /// user drags (once per animation frame, 60), and counts the frames it
@@ -120,16 +139,52 @@ fn make_object(service: &Service) -> Result<String> {
     wait(service, &job)?.remove("object").context("object result")
 }
 
+/// Puts a material and an object asset file in the store; the object's id.
+fn put_files(service: &Service, material: &std::path::Path, object: &std::path::Path) -> Result<String> {
+    let store = &service.state.store;
+    let mb = std::fs::read(material).with_context(|| format!("reading {}", material.display()))?;
+    let ob = std::fs::read(object).with_context(|| format!("reading {}", object.display()))?;
+    let (o, _) = srtf::object::ObjectAsset::decode(&ob).with_context(|| format!("decoding {}", object.display()))?;
+    let m = store.put(AssetKind::Material, &mb, "bench material", json!({"source": "file"}))?;
+    if o.header.material_id != m.id {
+        bail!(
+            "{} was made with material {}, not {} ({})",
+            object.display(),
+            o.header.material_id,
+            material.display(),
+            m.id
+        );
+    }
+    Ok(store.put(AssetKind::Object, &ob, "bench object", json!({"source": "file", "material": m.id}))?.id)
+}
+
 /// One closed-loop client for `seconds`: the latencies of its frames, s.
-async fn client(url: String, object: String, n: usize, size: usize, step: f64, until: Instant) -> Result<Vec<f64>> {
+/// View request `seq` of `object` at azimuth `az` with `base`'s other keys.
+fn view(base: &serde_json::Value, seq: u64, object: &str, az: f64) -> serde_json::Value {
+    let mut v = base.clone();
+    v["seq"] = json!(seq);
+    v["object"] = json!(object);
+    v["azimuth"] = json!(az);
+    v
+}
+
+/// One closed-loop client for `seconds` sending `base` views: the latencies of its frames, s.
+async fn client(
+    url: String,
+    object: String,
+    n: usize,
+    base: serde_json::Value,
+    step: f64,
+    until: Instant,
+) -> Result<Vec<f64>> {
     let (mut ws, _) = tokio_tungstenite::connect_async(&url).await.context("connecting to the stream")?;
     let mut lat = Vec::new();
     let mut seq = 0u64;
-    while Instant::now() < until {
+    // At least one frame (the warm-up's).
+    while seq == 0 || Instant::now() < until {
         seq += 1;
         let az = (n as f64 * 37.0 + seq as f64 * step) % 360.0;
-        let req = json!({"seq": seq, "object": object, "azimuth": az, "elevation": 20, "width": size,
-            "height": size, "light": [0.3, 0.8, 0.5, 2]});
+        let req = view(&base, seq, &object, az);
         let t0 = Instant::now();
         ws.send(Message::Text(req.to_string().into())).await?;
         let header = loop {
@@ -159,7 +214,7 @@ async fn open_client(
     url: String,
     object: String,
     n: usize,
-    size: usize,
+    base: serde_json::Value,
     step: f64,
     hz: f64,
     until: Instant,
@@ -175,8 +230,7 @@ async fn open_client(
             tick.tick().await;
             seq += 1;
             let az = (n as f64 * 37.0 + seq as f64 * step) % 360.0;
-            let req = json!({"seq": seq, "object": object, "azimuth": az, "elevation": 20, "width": size,
-                "height": size, "light": [0.3, 0.8, 0.5, 2]});
+            let req = view(&base, seq, &object, az);
             sent2.lock().unwrap_or_else(|e| e.into_inner()).insert(seq, Instant::now());
             tx.send(Message::Text(req.to_string().into())).await?;
         }
@@ -238,11 +292,13 @@ pub fn run(a: Args) -> Result<()> {
     let data = a.data.clone().unwrap_or_else(|| tmp.path().to_path_buf());
     let mut config = Config::new(data.clone());
     config.max_concurrent_renders = a.renders.max(1);
+    config.gpu_devices = a.devices;
     let service = Service::start(config).with_context(|| format!("starting the service on {}", data.display()))?;
     let renderer = service.state.renderer.describe();
-    let object = match &a.object {
-        Some(o) => o.clone(),
-        None => {
+    let object = match (&a.object, &a.material_file, &a.object_file) {
+        (Some(o), _, _) => o.clone(),
+        (None, Some(m), Some(o)) => put_files(&service, m, o)?,
+        _ => {
             let t0 = Instant::now();
             let o = make_object(&service)?;
             eprintln!("benchmark object {o} made in {:.1} s", t0.elapsed().as_secs_f64());
@@ -257,9 +313,22 @@ pub fn run(a: Args) -> Result<()> {
         let server = tokio::spawn(srtf::service::serve(listener, service.clone(), async move {
             let _ = stopped.await;
         }));
+        let mut base = json!({"elevation": 20, "width": a.size, "height": a.size, "light": [0.3, 0.8, 0.5, 2],
+            "shadows": a.shadows == "on"});
+        if a.mode == "environment" {
+            let sun = srtf::envmap::SkyPatch { theta: 0.6, phi: 1.0, half_theta: 0.2, half_phi: 0.3, radiance: 20.0 };
+            let sky = srtf::image_io::encode_exr(&srtf::envmap::synthetic_sky(128, 64, sun), 0.0)?;
+            let env = service.state.store.put(AssetKind::Environment, &sky, "bench sky", json!({}))?;
+            base = json!({"elevation": 20, "width": a.size, "height": a.size, "mode": "environment",
+                "environment": env.id});
+        }
         // One warm-up frame: the first upload and the driver's shader compilation.
         let until = Instant::now() + Duration::from_millis(1);
-        client(url.clone(), object.clone(), 0, a.size, 0.0, until).await?;
+        client(url.clone(), object.clone(), 0, base.clone(), 0.0, until).await?;
+        // Then every device: two seconds of a client that does not wait
+        // (frames in flight reach the other devices, which upload then).
+        let until = Instant::now() + Duration::from_secs(2);
+        open_client(url.clone(), object.clone(), 0, base.clone(), a.step_deg, 60.0, until).await?;
         let kind = if a.open_hz > 0.0 {
             format!("open-loop clients sending {} views a second", a.open_hz)
         } else {
@@ -280,9 +349,9 @@ pub fn run(a: Args) -> Result<()> {
                 .map(|i| {
                     let (url, object) = (url.clone(), object.clone());
                     if a.open_hz > 0.0 {
-                        tokio::spawn(open_client(url, object, i, a.size, a.step_deg, a.open_hz, until))
+                        tokio::spawn(open_client(url, object, i, base.clone(), a.step_deg, a.open_hz, until))
                     } else {
-                        tokio::spawn(client(url, object, i, a.size, a.step_deg, until))
+                        tokio::spawn(client(url, object, i, base.clone(), a.step_deg, until))
                     }
                 })
                 .collect();

@@ -34,9 +34,14 @@ pub struct Args {
     /// Largest request body, MiB.
     #[arg(long, default_value_t = 64)]
     pub max_body_mib: usize,
-    /// Frames rendered at once.
-    #[arg(long, default_value_t = 2)]
+    /// Frames rendered or encoded at once (a stream keeps one render in
+    /// flight per device and one frame encoding).
+    #[arg(long, default_value_t = 3)]
     pub renders: usize,
+    /// GPU devices rendering frames at once (0: automatic, two on the
+    /// software driver with two cores or more, else one).
+    #[arg(long, default_value_t = 0)]
+    pub devices: usize,
     /// Do not seed the demo (a jade torus and a marble shape over marble
     /// cores: quick previews first, then the README's budget).
     #[arg(long)]
@@ -197,6 +202,7 @@ pub fn run(a: Args) -> Result<()> {
     };
     config.gpu_memory_bytes = a.gpu_memory_mb.max(1) << 20;
     config.gpu_queue = a.gpu_queue.max(1);
+    config.gpu_devices = a.devices;
     config.token = a.token.clone().or_else(|| std::env::var("SRTF_TOKEN").ok()).filter(|t| !t.is_empty());
     config.cors_origin = a.cors_origin.clone();
     config.request_timeout = Duration::from_secs(a.request_timeout_s.max(1));

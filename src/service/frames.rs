@@ -72,29 +72,53 @@ fn compressed_of(store: &Store, material: &str) -> Result<(Compressed, String), 
     Ok((c, rec.id))
 }
 
-/// A small least-recently-used cache of decoded objects.
+/// A small least-recently-used cache of decoded objects. Concurrent
+/// requests for an object not yet loaded load it once: the others wait for
+/// that load (decoding, and compressing a material stored without its
+/// compressed form, take seconds; a stream's frames in flight and several
+/// clients ask at once).
 pub struct ObjectCache {
     capacity: usize,
     entries: Mutex<Vec<(String, Arc<Loaded>)>>,
+    loading: Mutex<HashMap<String, Arc<Mutex<()>>>>,
 }
 
 impl ObjectCache {
     /// An empty cache of at most `capacity` objects.
     pub fn new(capacity: usize) -> ObjectCache {
-        ObjectCache { capacity: capacity.max(1), entries: Mutex::new(Vec::new()) }
+        ObjectCache { capacity: capacity.max(1), entries: Mutex::new(Vec::new()), loading: Mutex::new(HashMap::new()) }
+    }
+
+    fn cached(&self, id: &str) -> Option<Arc<Loaded>> {
+        let mut e = self.entries.lock().unwrap();
+        let i = e.iter().position(|(k, _)| k == id)?;
+        let hit = e.remove(i);
+        let v = hit.1.clone();
+        e.push(hit);
+        Some(v)
     }
 
     /// The object `id`, decoded (from the cache, or the store). Blocking.
     pub fn get(&self, store: &Store, id: &str) -> Result<Arc<Loaded>, ApiError> {
-        {
-            let mut e = self.entries.lock().unwrap();
-            if let Some(i) = e.iter().position(|(k, _)| k == id) {
-                let hit = e.remove(i);
-                let v = hit.1.clone();
-                e.push(hit);
-                return Ok(v);
+        if let Some(v) = self.cached(id) {
+            return Ok(v);
+        }
+        // One load per id: the first caller loads, the others wait on its
+        // gate and then find the object cached (or load it themselves if
+        // that load failed).
+        let gate = self.loading.lock().unwrap().entry(id.to_string()).or_default().clone();
+        let _loading = gate.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(v) = self.cached(id) {
+            return Ok(v);
+        }
+        // The gate goes once this load ends, loaded or failed.
+        struct Done<'a>(&'a Mutex<HashMap<String, Arc<Mutex<()>>>>, &'a str);
+        impl Drop for Done<'_> {
+            fn drop(&mut self) {
+                self.0.lock().unwrap_or_else(|e| e.into_inner()).remove(self.1);
             }
         }
+        let _done = Done(&self.loading, id);
         let bytes = store.read(AssetKind::Object, id)?;
         let (object, _) = ObjectAsset::decode(&bytes).map_err(ApiError::internal)?;
         let (material, material_id) = compressed_of(store, &object.header.material_id)?;

@@ -1,14 +1,29 @@
-//! Frames from the resident GPU renderer: one [`Gpu`] device thread started
-//! with the service, one [`Renderer`] built on it, and the compressed
-//! materials and objects uploaded when first rendered and kept resident
-//! under a memory budget, least recently used first out.
+//! Frames from the resident GPU renderer: one or more [`Gpu`] device
+//! threads started with the service, a [`Renderer`] built on each, and the
+//! compressed materials and objects uploaded to a device when first
+//! rendered there and kept resident under a memory budget, least recently
+//! used first out.
+//!
+//! # Devices
+//! A frame goes to the device with the fewest frames queued or running
+//! (the first of those, on a tie), so frames one at a time all go to the
+//! first device and only concurrent frames (a stream's frames in flight,
+//! several clients) reach the others. On a hardware GPU one device is the
+//! default: its queue already overlaps frames. On the software driver
+//! (lavapipe, `DeviceType::Cpu`) a device runs a frame's commands on one
+//! queue thread, which hands only the draws' and dispatches' bodies to its
+//! rasteriser threads, so one frame leaves cores idle in its serial parts;
+//! two devices (each its own wgpu instance, queue thread and rasteriser
+//! threads) fill them with the other frame's work (`srtf bench render
+//! --devices 2`, BENCHMARKS.md). Each device holds its own copy of the
+//! assets it renders, under its own budget.
 //!
 //! # Residency
 //! [`Lru`] holds typed handles (`Arc<GpuMaterial>`, `Arc<GpuObject>`) by
 //! asset id with the bytes each uploaded ([`GpuMaterial::bytes`],
 //! [`GpuObject::bytes`]). A frame's job, on the device thread, takes its
 //! two assets from it (uploading what is missing), then evicts the least
-//! recently used others until the total is within the budget. The two in
+//! recently used others until the total is within the budget (per device). The two in
 //! use are never evicted by their own frame, so one object larger than the
 //! budget still renders (the total then exceeds the budget until the next
 //! frame of another object). Evicting drops the handles: wgpu frees the
@@ -22,7 +37,7 @@
 //! at once (503 with Retry-After), never a wait on an async thread.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 use futures_util::future::BoxFuture;
@@ -106,48 +121,83 @@ enum Resident {
     Object(Arc<GpuObject>),
 }
 
-/// The GPU frame renderer (see the module docs).
-pub struct GpuFrames {
+/// One device: its thread, its renderer and its resident assets.
+struct Device {
     gpu: Gpu,
     renderer: Arc<Renderer>,
     resident: Arc<Mutex<Lru<Resident>>>,
     resident_bytes: Arc<AtomicU64>,
+    /// Frames queued or running on it.
+    in_flight: Arc<AtomicUsize>,
+}
+
+impl Device {
+    fn start(queue: usize, budget: u64) -> Result<Device, String> {
+        let gpu = Gpu::start(&GpuOptions { queue_capacity: queue.max(1) }).map_err(|e| e.to_string())?;
+        let renderer = gpu
+            .run(|ctx| Renderer::new(&ctx.device))
+            .map_err(|e| e.to_string())?
+            .map_err(|e| format!("building the render pipelines: {e}"))?;
+        Ok(Device {
+            gpu,
+            renderer: Arc::new(renderer),
+            resident: Arc::new(Mutex::new(Lru::new(budget))),
+            resident_bytes: Arc::new(AtomicU64::new(0)),
+            in_flight: Arc::new(AtomicUsize::new(0)),
+        })
+    }
+}
+
+/// Devices [`GpuFrames::start`] runs when asked for 0 (automatic): two on
+/// the software driver with at least two cores, else one.
+pub fn auto_devices(device_type: wgpu::DeviceType, cores: usize) -> usize {
+    if device_type == wgpu::DeviceType::Cpu && cores >= 2 { 2 } else { 1 }
+}
+
+/// The GPU frame renderer (see the module docs).
+pub struct GpuFrames {
+    devices: Vec<Device>,
     metrics: Arc<Metrics>,
     adapter: String,
 }
 
 impl GpuFrames {
-    /// Starts the device thread (its queue holds `queue` frames), logs the
-    /// adapter and builds the renderer's pipelines on it. `budget` is the
-    /// residency budget, bytes.
-    pub fn start(queue: usize, budget: u64, metrics: Arc<Metrics>) -> Result<GpuFrames, String> {
-        let gpu = Gpu::start(&GpuOptions { queue_capacity: queue.max(1) }).map_err(|e| e.to_string())?;
-        let info = gpu.adapter_info().clone();
-        let adapter = format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type);
-        tracing::info!(adapter = %adapter, driver = %info.driver, budget_mib = budget >> 20, "frames: GPU renderer");
-        let renderer = gpu
-            .run(|ctx| Renderer::new(&ctx.device))
-            .map_err(|e| e.to_string())?
-            .map_err(|e| format!("building the render pipelines: {e}"))?;
-        metrics.set_gpu(&adapter, budget);
-        Ok(GpuFrames {
-            gpu,
-            renderer: Arc::new(renderer),
-            resident: Arc::new(Mutex::new(Lru::new(budget))),
-            resident_bytes: Arc::new(AtomicU64::new(0)),
-            metrics,
-            adapter,
-        })
+    /// Starts `devices` device threads (0: [`auto_devices`]; at most 8),
+    /// each with a queue of `queue` frames and a residency budget of
+    /// `budget` bytes, logs the adapter and builds the renderer's
+    /// pipelines on each.
+    pub fn start(queue: usize, budget: u64, devices: usize, metrics: Arc<Metrics>) -> Result<GpuFrames, String> {
+        let first = Device::start(queue, budget)?;
+        let info = first.gpu.adapter_info().clone();
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let n = if devices == 0 { auto_devices(info.device_type, cores) } else { devices.min(8) };
+        let mut all = vec![first];
+        for _ in 1..n {
+            all.push(Device::start(queue, budget)?);
+        }
+        let mut adapter = format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type);
+        if n > 1 {
+            adapter.push_str(&format!(", {n} devices"));
+        }
+        tracing::info!(adapter = %adapter, driver = %info.driver, devices = n, budget_mib = budget >> 20, "frames: GPU renderer");
+        metrics.set_gpu(&adapter, budget * n as u64);
+        Ok(GpuFrames { devices: all, metrics, adapter })
     }
 
-    /// Whether asset `id` is resident now (for tests).
+    /// Whether asset `id` is resident on some device now (for tests).
     pub fn is_resident(&self, id: &str) -> bool {
-        self.resident.lock().unwrap().contains(id)
+        self.devices.iter().any(|d| d.resident.lock().unwrap().contains(id))
+    }
+
+    /// The devices' count.
+    pub fn devices(&self) -> usize {
+        self.devices.len()
     }
 }
 
 impl FrameRenderer for GpuFrames {
     fn name(&self) -> &'static str {
+        // Every device runs the same driver and pipelines: one name.
         "gpu-1"
     }
 
@@ -155,15 +205,22 @@ impl FrameRenderer for GpuFrames {
         self.adapter.clone()
     }
 
+    fn parallelism(&self) -> usize {
+        self.devices.len()
+    }
+
     fn resident_bytes(&self) -> u64 {
-        self.resident_bytes.load(Ordering::Relaxed)
+        self.devices.iter().map(|d| d.resident_bytes.load(Ordering::Relaxed)).sum()
     }
 
     fn render(&self, frame: Prepared) -> BoxFuture<'static, Result<Rendered, FrameError>> {
         let (tx, rx) = tokio::sync::oneshot::channel();
-        let renderer = self.renderer.clone();
-        let resident = self.resident.clone();
-        let gauge = self.resident_bytes.clone();
+        // The least busy device, the first of them on a tie.
+        let d = self.devices.iter().min_by_key(|d| d.in_flight.load(Ordering::SeqCst)).expect("at least one device");
+        let renderer = d.renderer.clone();
+        let resident = d.resident.clone();
+        let gauge = d.resident_bytes.clone();
+        let gauges: Vec<Arc<AtomicU64>> = self.devices.iter().map(|d| d.resident_bytes.clone()).collect();
         let metrics = self.metrics.clone();
         let job = move |ctx: &crate::gpu::GpuContext| -> Result<crate::render::gpu::GpuFrame, FrameError> {
             if frame.ticket.abandoned() {
@@ -194,16 +251,24 @@ impl FrameRenderer for GpuFrames {
                 metrics.gpu_eviction();
             }
             gauge.store(lru.bytes(), Ordering::Relaxed);
-            metrics.set_gpu_resident(lru.bytes());
+            metrics.set_gpu_resident(gauges.iter().map(|g| g.load(Ordering::Relaxed)).sum());
             drop(lru);
             let upload_ms = t0.elapsed().as_secs_f64() * 1e3;
             let mut f = renderer.render(ctx, &material, &object, &frame.params, false)?;
             f.times.render_ms += upload_ms;
             Ok(f)
         };
-        let submitted = self.gpu.try_submit_with(job, move |r| {
+        let in_flight = d.in_flight.clone();
+        in_flight.fetch_add(1, Ordering::SeqCst);
+        let done = in_flight.clone();
+        let submitted = d.gpu.try_submit_with(job, move |r| {
+            done.fetch_sub(1, Ordering::SeqCst);
             let _ = tx.send(r);
         });
+        if submitted.is_err() {
+            // Refused: the reply was dropped uncalled.
+            in_flight.fetch_sub(1, Ordering::SeqCst);
+        }
         Box::pin(async move {
             match submitted {
                 Ok(()) => {}

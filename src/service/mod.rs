@@ -20,11 +20,14 @@
 //!   request time limit.
 //!
 //! # Frames
-//! One [`crate::gpu::Gpu`] device thread is started with the service and
-//! its adapter logged; the [`crate::render::gpu::Renderer`] is built on it
-//! once. Compressed materials and objects are uploaded when first rendered
-//! and stay resident under [`Config::gpu_memory_bytes`] (`--gpu-memory-mb`,
-//! default 1024), least recently used evicted first ([`gpu`]); the
+//! [`Config::gpu_devices`] [`crate::gpu::Gpu`] device threads are started
+//! with the service (`--devices`; by default one, or two on the software
+//! driver) and the adapter logged; the [`crate::render::gpu::Renderer`] is
+//! built on each once, and a frame goes to the least busy device ([`gpu`]).
+//! Compressed materials and objects are uploaded to a device when first
+//! rendered there and stay resident under [`Config::gpu_memory_bytes`]
+//! (`--gpu-memory-mb`, default 1024, per device), least recently used
+//! evicted first; the
 //! resident bytes are the gauge `srtf_gpu_resident_bytes`. Frames are
 //! queued with `try_submit_with` and awaited on a oneshot, so the async
 //! threads never block; a full GPU queue ([`Config::gpu_queue`]) is 503
@@ -138,7 +141,8 @@ pub struct Config {
     pub max_frame_side: usize,
     /// Largest frame, pixels.
     pub max_frame_pixels: usize,
-    /// Frames rendered at once.
+    /// Frames rendered or encoded at once (the default, 3, lets a stream
+    /// keep two devices busy while a third frame encodes).
     pub max_concurrent_renders: usize,
     /// How long a frame request waits for a render slot before 503.
     pub render_wait: Duration,
@@ -148,8 +152,12 @@ pub struct Config {
     pub renderer: RendererChoice,
     /// GPU residency budget for materials and objects, bytes.
     pub gpu_memory_bytes: u64,
-    /// Frames waiting for the GPU at most (503 beyond).
+    /// Frames waiting for the GPU at most, per device (503 beyond).
     pub gpu_queue: usize,
+    /// GPU devices rendering frames at once (0: automatic, two on the
+    /// software driver with two cores or more, else one; see
+    /// [`gpu::auto_devices`]).
+    pub gpu_devices: usize,
     /// Bearer token every mutating call must carry (none: open).
     pub token: Option<String>,
     /// The origin allowed cross-origin calls (exact, or `*`; none: no CORS).
@@ -174,12 +182,13 @@ impl Config {
             max_photons_total: 1 << 32,
             max_frame_side: 2048,
             max_frame_pixels: 1 << 21,
-            max_concurrent_renders: 2,
+            max_concurrent_renders: 3,
             render_wait: Duration::from_secs(30),
             object_cache: 4,
             renderer: RendererChoice::Auto,
             gpu_memory_bytes: 1024 << 20,
             gpu_queue: 8,
+            gpu_devices: 0,
             token: None,
             cors_origin: None,
             request_timeout: Duration::from_secs(120),
@@ -227,7 +236,12 @@ impl Service {
         let metrics = Arc::new(Metrics::default());
         let renderer: Arc<dyn FrameRenderer> = match config.renderer {
             RendererChoice::Cpu => Arc::new(CpuTwin),
-            choice => match gpu::GpuFrames::start(config.gpu_queue, config.gpu_memory_bytes, metrics.clone()) {
+            choice => match gpu::GpuFrames::start(
+                config.gpu_queue,
+                config.gpu_memory_bytes,
+                config.gpu_devices,
+                metrics.clone(),
+            ) {
                 Ok(g) => Arc::new(g),
                 Err(e) if choice == RendererChoice::Gpu => return Err(StartError::Gpu(e)),
                 Err(e) => {
@@ -249,7 +263,8 @@ impl Service {
         metrics: Arc<Metrics>,
     ) -> Result<Service, StartError> {
         let store = Arc::new(Store::open(&config.data)?);
-        let budget = if renderer.describe() == "cpu" { 0 } else { config.gpu_memory_bytes };
+        let budget =
+            if renderer.describe() == "cpu" { 0 } else { config.gpu_memory_bytes * renderer.parallelism() as u64 };
         metrics.set_gpu(&renderer.describe(), budget);
         let jobs = Jobs::start(
             store.clone(),

@@ -300,6 +300,11 @@ pub trait FrameRenderer: Send + Sync {
     fn resident_bytes(&self) -> u64 {
         0
     }
+    /// Frames it renders at once (its devices): a stream keeps this many
+    /// renders in flight, and one more frame encoding.
+    fn parallelism(&self) -> usize {
+        1
+    }
 }
 
 /// The CPU twin of the GPU renderer ([`crate::render::cpu::render`]).

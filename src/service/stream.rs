@@ -14,12 +14,16 @@
 //! numbers: `light` an array of 3, 4 or 6 numbers, `pan` of 2; `lights` an
 //! array of lights).
 //!
-//! The server keeps only the newest request not yet rendered: a request
-//! that arrives while a frame renders replaces the pending one, which is
-//! dropped unanswered. So a fast drag never builds a backlog, and the last
-//! request is always answered. Two frames are in flight: one is encoded
-//! and sent while the next renders, and answers go out in the order of
-//! their requests. Each answer is two messages, in order: a
+//! The server keeps only the newest request not yet started: a request
+//! that arrives while the stream's frames are in flight replaces the
+//! pending one, which is dropped unanswered. So a fast drag never builds a
+//! backlog, and the last request is always answered. A request starts
+//! while fewer of the stream's frames render than the renderer renders at
+//! once ([`super::render::FrameRenderer::parallelism`]: its devices), so
+//! every device renders while earlier frames are encoded and sent; answers
+//! go out in the order of their requests. A client that waits for each
+//! answer before its next request has one frame in flight. Each answer is
+//! two messages, in order: a
 //! text header `{"type": "frame", "seq": 7, "width": .., "height": ..,
 //! "format": "png", "dropped": 3, "times": {...}}` (`dropped`: requests
 //! replaced since the previous answer; `times` in ms as
@@ -27,8 +31,9 @@
 //! request is answered by a text `{"type": "error", "seq": .., "status":
 //! .., "code": .., "detail": .., "field": ..}` and the stream goes on.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use axum::extract::State;
@@ -118,7 +123,7 @@ fn problem(seq: u64, e: &ApiError) -> Message {
 }
 
 async fn run(s: Arc<AppState>, socket: WebSocket) {
-    let (tx, mut rx) = socket.split();
+    let (mut tx, mut rx) = socket.split();
     let pending = Arc::new(Mutex::new(Pending::default()));
     let wake = Arc::new(Notify::new());
     let (p2, w2) = (pending.clone(), wake.clone());
@@ -144,75 +149,117 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
         w2.notify_one();
     });
     let mut dropped_total = 0;
-    // Two frames in flight: the previous frame is encoded and sent while
-    // this one renders (on two cores the encoder and the software
-    // rasteriser overlap), and a frame is sent only after the one before it.
-    let tx = Arc::new(Mutex::new(tx));
-    let mut sending: Option<tokio::task::JoinHandle<bool>> = None;
-    loop {
-        let (seq, v, dropped) = {
+    // Frames in flight, oldest first: each renders, encodes and returns its
+    // messages; they are sent in this order. A frame starts when fewer
+    // frames are rendering than the renderer renders at once (a frame
+    // encoding, or waiting for an older frame to be sent, does not count),
+    // so the request it takes is the newest one that can start now.
+    let devices = s.renderer.parallelism().max(1);
+    let rendering = Arc::new(AtomicUsize::new(0));
+    let mut in_flight: VecDeque<tokio::task::JoinHandle<Answer>> = VecDeque::new();
+    'frames: loop {
+        // Start what was asked for, while a device is free.
+        let mut closed = false;
+        let room = |n: usize| rendering.load(Ordering::SeqCst) < devices && n < devices + 2;
+        while room(in_flight.len()) {
             let mut p = pending.lock().await;
-            match p.request.take() {
-                Some((seq, v)) => {
-                    let d = std::mem::take(&mut p.dropped);
-                    (seq, v, d)
-                }
-                None if p.closed || !s.ready.load(Ordering::Relaxed) => break,
-                None => {
-                    drop(p);
-                    wake.notified().await;
-                    continue;
-                }
-            }
-        };
-        dropped_total += dropped;
-        s.metrics.stream_dropped(dropped);
-        let answer = render_one(&s, &v).await;
-        if let Err(e) = &answer
-            && e.status == 503
-        {
-            // Busy: try again shortly, unless a newer request came meanwhile.
-            tokio::time::sleep(Duration::from_millis(20)).await;
-            let mut p = pending.lock().await;
-            if p.request.is_none() {
-                p.request = Some((seq, v));
-            } else {
-                p.dropped += 1;
-            }
-            continue;
-        }
-        if let Some(previous) = sending.take()
-            && !previous.await.unwrap_or(false)
-        {
-            break;
-        }
-        let (s2, tx2) = (s.clone(), tx.clone());
-        sending = Some(tokio::spawn(async move {
-            let message = match answer {
-                Ok((header, rendered, format, exposure)) => {
-                    match super::frames::encode(&s2, rendered, format, exposure).await {
-                        Ok(out) => {
-                            let mut h = header;
-                            h["times"] = json!(out.times);
-                            h["seq"] = json!(seq);
-                            h["dropped"] = json!(dropped);
-                            let mut t = tx2.lock().await;
-                            return t.send(Message::Text(h.to_string().into())).await.is_ok()
-                                && t.send(Message::Binary(out.bytes.into())).await.is_ok();
-                        }
-                        Err(e) => problem(seq, &e),
-                    }
-                }
-                Err(e) => problem(seq, &e),
+            let Some((seq, v)) = p.request.take() else {
+                closed = p.closed || !s.ready.load(Ordering::Relaxed);
+                break;
             };
-            tx2.lock().await.send(message).await.is_ok()
-        }));
+            let dropped = std::mem::take(&mut p.dropped);
+            drop(p);
+            dropped_total += dropped;
+            s.metrics.stream_dropped(dropped);
+            rendering.fetch_add(1, Ordering::SeqCst);
+            let done = Rendering(rendering.clone(), wake.clone());
+            in_flight.push_back(tokio::spawn(answer(s.clone(), seq, v, dropped, done)));
+        }
+        let room = room(in_flight.len()) && !closed;
+        let Some(front) = in_flight.front_mut() else {
+            if closed {
+                break;
+            }
+            wake.notified().await;
+            continue;
+        };
+        // Wait for the oldest frame, or for a request or a render's end.
+        let answer = if room {
+            tokio::select! {
+                a = front => a,
+                _ = wake.notified() => continue,
+            }
+        } else {
+            front.await
+        };
+        in_flight.pop_front();
+        let messages = match answer {
+            Ok(Answer::Messages(m)) => m,
+            Ok(Answer::Busy(seq, v, dropped)) => {
+                // Busy: try again shortly, unless a newer request came
+                // meanwhile or is in flight (answers keep their order).
+                tokio::time::sleep(Duration::from_millis(20)).await;
+                let mut p = pending.lock().await;
+                if p.request.is_none() && in_flight.is_empty() {
+                    p.request = Some((seq, v));
+                    p.dropped += dropped;
+                } else {
+                    p.dropped += dropped + 1;
+                }
+                continue;
+            }
+            Err(e) => vec![problem(0, &ApiError::internal(e))],
+        };
+        for m in messages {
+            if tx.send(m).await.is_err() {
+                break 'frames;
+            }
+        }
     }
-    if let Some(last) = sending.take() {
-        let _ = last.await;
+    for f in in_flight {
+        f.abort();
     }
     reader.abort();
     tracing::debug!(dropped = dropped_total, "stream closed");
+}
+
+/// What a frame in flight comes to: its messages, or a request to retry
+/// (the renderer was busy) with its `dropped` count.
+enum Answer {
+    Messages(Vec<Message>),
+    Busy(u64, Value, u64),
+}
+
+/// A frame rendering: the stream's count of them, decremented (and the
+/// stream woken) when it is dropped, after the render or if the task ends.
+struct Rendering(Arc<AtomicUsize>, Arc<Notify>);
+
+impl Drop for Rendering {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+        self.1.notify_one();
+    }
+}
+
+/// Renders and encodes view request `seq`; `done` is dropped once it has rendered.
+async fn answer(s: Arc<AppState>, seq: u64, v: Value, dropped: u64, done: Rendering) -> Answer {
+    let rendered = render_one(&s, &v).await;
+    drop(done);
+    let (header, rendered, format, exposure) = match rendered {
+        Ok(r) => r,
+        Err(e) if e.status == 503 => return Answer::Busy(seq, v, dropped),
+        Err(e) => return Answer::Messages(vec![problem(seq, &e)]),
+    };
+    match super::frames::encode(&s, rendered, format, exposure).await {
+        Ok(out) => {
+            let mut h = header;
+            h["times"] = json!(out.times);
+            h["seq"] = json!(seq);
+            h["dropped"] = json!(dropped);
+            Answer::Messages(vec![Message::Text(h.to_string().into()), Message::Binary(out.bytes.into())])
+        }
+        Err(e) => Answer::Messages(vec![problem(seq, &e)]),
+    }
 }
 
 /// Renders one view request: the header (without its times), the frame
