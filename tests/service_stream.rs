@@ -173,3 +173,47 @@ async fn a_stream_renders_on_both_devices_in_order() {
     ws.close(None).await.ok();
     srv.stop().await;
 }
+
+/// Frames that find the renderer busy (here: every render slot held by the
+/// test, the wait for one 50 ms) are retried or dropped, never lost: once
+/// a slot is free the last request is answered, the answers keep their
+/// order, and every request is either answered or counted in some answer's
+/// `dropped` exactly once (and in the metric).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn busy_frames_are_retried_or_counted_dropped_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |c| {
+        c.gpu_devices = 2;
+        c.max_concurrent_renders = 1;
+        c.render_wait = Duration::from_millis(50);
+    })
+    .await;
+    let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let ws_url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.expect("the stream connects");
+    let slot = srv.service.state.render_slots.clone().acquire_owned().await.unwrap();
+    for seq in 1..=10u64 {
+        let req = json!({"seq": seq, "object": obj, "azimuth": seq as f64 * 5.0, "width": 64, "height": 64});
+        ws.send(Message::Text(req.to_string().into())).await.unwrap();
+        // Spread over 300 ms: requests arrive while frames are refused.
+        tokio::time::sleep(Duration::from_millis(30)).await;
+    }
+    drop(slot);
+    let mut answered = Vec::new();
+    let mut dropped = 0;
+    while answered.last() != Some(&10) {
+        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an answer within 60 s");
+        let Some(Ok(Message::Text(t))) = m else { panic!("the stream ended early after {answered:?}") };
+        let h: Value = serde_json::from_str(&t).unwrap();
+        assert_eq!(h["type"], "frame", "{h}");
+        dropped += h["dropped"].as_u64().unwrap();
+        answered.push(h["seq"].as_u64().unwrap());
+        assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))), "an image after each header");
+    }
+    eprintln!("answered {answered:?}, {dropped} dropped");
+    assert!(answered.windows(2).all(|w| w[0] < w[1]), "answers in request order: {answered:?}");
+    assert_eq!(answered.len() as u64 + dropped, 10, "answered {answered:?}, {dropped} dropped");
+    assert_eq!(metric(&srv, "srtf_stream_dropped_total").await, Some(dropped as f64));
+    ws.close(None).await.ok();
+    srv.stop().await;
+}

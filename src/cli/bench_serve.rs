@@ -158,7 +158,6 @@ fn put_files(service: &Service, material: &std::path::Path, object: &std::path::
     Ok(store.put(AssetKind::Object, &ob, "bench object", json!({"source": "file", "material": m.id}))?.id)
 }
 
-/// One closed-loop client for `seconds`: the latencies of its frames, s.
 /// View request `seq` of `object` at azimuth `az` with `base`'s other keys.
 fn view(base: &serde_json::Value, seq: u64, object: &str, az: f64) -> serde_json::Value {
     let mut v = base.clone();

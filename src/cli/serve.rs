@@ -34,8 +34,8 @@ pub struct Args {
     /// Largest request body, MiB.
     #[arg(long, default_value_t = 64)]
     pub max_body_mib: usize,
-    /// Frames rendered or encoded at once (a stream keeps one render in
-    /// flight per device and one frame encoding).
+    /// Frames rendered or encoded at once, over every request and stream (a
+    /// stream renders up to one frame per device while earlier ones encode).
     #[arg(long, default_value_t = 3)]
     pub renders: usize,
     /// GPU devices rendering frames at once (0: automatic, two on the

@@ -111,14 +111,20 @@ impl ObjectCache {
         if let Some(v) = self.cached(id) {
             return Ok(v);
         }
-        // The gate goes once this load ends, loaded or failed.
-        struct Done<'a>(&'a Mutex<HashMap<String, Arc<Mutex<()>>>>, &'a str);
+        // This gate goes once this load ends, loaded or failed (not a newer
+        // gate of the same id: after a failed load, a caller that waited on
+        // the old gate loads under it while newer callers share a new one).
+        type Gates = Mutex<HashMap<String, Arc<Mutex<()>>>>;
+        struct Done<'a>(&'a Gates, &'a str, &'a Arc<Mutex<()>>);
         impl Drop for Done<'_> {
             fn drop(&mut self) {
-                self.0.lock().unwrap_or_else(|e| e.into_inner()).remove(self.1);
+                let mut gates = self.0.lock().unwrap_or_else(|e| e.into_inner());
+                if gates.get(self.1).is_some_and(|g| Arc::ptr_eq(g, self.2)) {
+                    gates.remove(self.1);
+                }
             }
         }
-        let _done = Done(&self.loading, id);
+        let _done = Done(&self.loading, id, &gate);
         let bytes = store.read(AssetKind::Object, id)?;
         let (object, _) = ObjectAsset::decode(&bytes).map_err(ApiError::internal)?;
         let (material, material_id) = compressed_of(store, &object.header.material_id)?;

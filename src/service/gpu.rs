@@ -157,6 +157,9 @@ pub fn auto_devices(device_type: wgpu::DeviceType, cores: usize) -> usize {
 /// The GPU frame renderer (see the module docs).
 pub struct GpuFrames {
     devices: Vec<Device>,
+    /// Held while a frame picks its device and marks it busy, so that two
+    /// frames submitted at once never both take the same idle device.
+    choosing: Mutex<()>,
     metrics: Arc<Metrics>,
     adapter: String,
 }
@@ -181,7 +184,7 @@ impl GpuFrames {
         }
         tracing::info!(adapter = %adapter, driver = %info.driver, devices = n, budget_mib = budget >> 20, "frames: GPU renderer");
         metrics.set_gpu(&adapter, budget * n as u64);
-        Ok(GpuFrames { devices: all, metrics, adapter })
+        Ok(GpuFrames { devices: all, choosing: Mutex::new(()), metrics, adapter })
     }
 
     /// Whether asset `id` is resident on some device now (for tests).
@@ -215,8 +218,12 @@ impl FrameRenderer for GpuFrames {
 
     fn render(&self, frame: Prepared) -> BoxFuture<'static, Result<Rendered, FrameError>> {
         let (tx, rx) = tokio::sync::oneshot::channel();
-        // The least busy device, the first of them on a tie.
+        // The least busy device, the first of them on a tie, marked busy
+        // at once (released below if the submission is refused).
+        let choosing = self.choosing.lock().unwrap_or_else(|e| e.into_inner());
         let d = self.devices.iter().min_by_key(|d| d.in_flight.load(Ordering::SeqCst)).expect("at least one device");
+        d.in_flight.fetch_add(1, Ordering::SeqCst);
+        drop(choosing);
         let renderer = d.renderer.clone();
         let resident = d.resident.clone();
         let gauge = d.resident_bytes.clone();
@@ -259,7 +266,6 @@ impl FrameRenderer for GpuFrames {
             Ok(f)
         };
         let in_flight = d.in_flight.clone();
-        in_flight.fetch_add(1, Ordering::SeqCst);
         let done = in_flight.clone();
         let submitted = d.gpu.try_submit_with(job, move |r| {
             done.fetch_sub(1, Ordering::SeqCst);

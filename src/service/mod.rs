@@ -141,8 +141,9 @@ pub struct Config {
     pub max_frame_side: usize,
     /// Largest frame, pixels.
     pub max_frame_pixels: usize,
-    /// Frames rendered or encoded at once (the default, 3, lets a stream
-    /// keep two devices busy while a third frame encodes).
+    /// Frames rendered or encoded at once, over every request and stream
+    /// (the default, 3, lets a stream keep two devices rendering while a
+    /// third frame encodes).
     pub max_concurrent_renders: usize,
     /// How long a frame request waits for a render slot before 503.
     pub render_wait: Duration,

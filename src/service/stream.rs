@@ -26,7 +26,9 @@
 //! two messages, in order: a
 //! text header `{"type": "frame", "seq": 7, "width": .., "height": ..,
 //! "format": "png", "dropped": 3, "times": {...}}` (`dropped`: requests
-//! replaced since the previous answer; `times` in ms as
+//! dropped unanswered since the previous frame, each counted once: replaced
+//! while pending, or refused as busy while a newer one was in flight or
+//! pending; so frames plus their `dropped` add up to the requests; `times` in ms as
 //! [`super::frames::Times`]), then the image as one binary message. A bad
 //! request is answered by a text `{"type": "error", "seq": .., "status":
 //! .., "code": .., "detail": .., "field": ..}` and the stream goes on.
@@ -126,8 +128,9 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
     let (mut tx, mut rx) = socket.split();
     let pending = Arc::new(Mutex::new(Pending::default()));
     let wake = Arc::new(Notify::new());
-    let (p2, w2) = (pending.clone(), wake.clone());
-    // The reader: only the newest request is kept.
+    let (p2, w2, metrics) = (pending.clone(), wake.clone(), s.metrics.clone());
+    // The reader: only the newest request is kept (a replaced one is
+    // counted dropped here, once).
     let reader = tokio::spawn(async move {
         while let Some(Ok(msg)) = rx.next().await {
             let text = match msg {
@@ -140,6 +143,7 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
             let mut p = p2.lock().await;
             if p.request.is_some() {
                 p.dropped += 1;
+                metrics.stream_dropped(1);
             }
             p.request = Some((seq, v));
             drop(p);
@@ -148,36 +152,41 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
         p2.lock().await.closed = true;
         w2.notify_one();
     });
-    let mut dropped_total = 0;
     // Frames in flight, oldest first: each renders, encodes and returns its
-    // messages; they are sent in this order. A frame starts when fewer
+    // answer; they are sent in this order. A frame starts when fewer
     // frames are rendering than the renderer renders at once (a frame
     // encoding, or waiting for an older frame to be sent, does not count),
     // so the request it takes is the newest one that can start now.
     let devices = s.renderer.parallelism().max(1);
     let rendering = Arc::new(AtomicUsize::new(0));
-    let mut in_flight: VecDeque<tokio::task::JoinHandle<Answer>> = VecDeque::new();
+    let mut in_flight: VecDeque<Flight> = VecDeque::new();
+    // Requests dropped that no answer has reported yet: the next frame's
+    // header adds them to its own `dropped`.
+    let mut carry = 0u64;
     'frames: loop {
         // Start what was asked for, while a device is free.
-        let mut closed = false;
+        let (mut gone, mut stopping) = (false, false);
         let room = |n: usize| rendering.load(Ordering::SeqCst) < devices && n < devices + 2;
         while room(in_flight.len()) {
             let mut p = pending.lock().await;
             let Some((seq, v)) = p.request.take() else {
-                closed = p.closed || !s.ready.load(Ordering::Relaxed);
+                gone = p.closed;
+                stopping = !s.ready.load(Ordering::Relaxed);
                 break;
             };
             let dropped = std::mem::take(&mut p.dropped);
             drop(p);
-            dropped_total += dropped;
-            s.metrics.stream_dropped(dropped);
             rendering.fetch_add(1, Ordering::SeqCst);
             let done = Rendering(rendering.clone(), wake.clone());
-            in_flight.push_back(tokio::spawn(answer(s.clone(), seq, v, dropped, done)));
+            in_flight.push_back(Flight { seq, dropped, task: tokio::spawn(answer(s.clone(), seq, v, done)) });
         }
-        let room = room(in_flight.len()) && !closed;
+        if gone {
+            // The client has gone: nobody reads what is in flight.
+            break;
+        }
+        let room = room(in_flight.len()) && !stopping;
         let Some(front) = in_flight.front_mut() else {
-            if closed {
+            if stopping {
                 break;
             }
             wake.notified().await;
@@ -186,29 +195,43 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
         // Wait for the oldest frame, or for a request or a render's end.
         let answer = if room {
             tokio::select! {
-                a = front => a,
+                a = &mut front.task => a,
                 _ = wake.notified() => continue,
             }
         } else {
-            front.await
+            (&mut front.task).await
         };
-        in_flight.pop_front();
+        let Flight { seq, dropped, .. } = in_flight.pop_front().expect("the front was just awaited");
         let messages = match answer {
-            Ok(Answer::Messages(m)) => m,
-            Ok(Answer::Busy(seq, v, dropped)) => {
-                // Busy: try again shortly, unless a newer request came
-                // meanwhile or is in flight (answers keep their order).
-                tokio::time::sleep(Duration::from_millis(20)).await;
-                let mut p = pending.lock().await;
-                if p.request.is_none() && in_flight.is_empty() {
-                    p.request = Some((seq, v));
-                    p.dropped += dropped;
-                } else {
-                    p.dropped += dropped + 1;
+            Ok(Answer::Frame(mut header, image)) => {
+                header["dropped"] = json!(dropped + std::mem::take(&mut carry));
+                vec![Message::Text(header.to_string().into()), Message::Binary(image.into())]
+            }
+            Ok(Answer::Error(m)) => {
+                carry += dropped;
+                vec![m]
+            }
+            Ok(Answer::Busy(v)) => {
+                // Busy: try again shortly, unless a newer request is in
+                // flight or came meanwhile (answers keep their order; the
+                // newest is always answered).
+                if in_flight.is_empty() {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                    let mut p = pending.lock().await;
+                    if p.request.is_none() {
+                        p.request = Some((seq, v));
+                        p.dropped += dropped;
+                        continue;
+                    }
                 }
+                carry += dropped + 1;
+                s.metrics.stream_dropped(1);
                 continue;
             }
-            Err(e) => vec![problem(0, &ApiError::internal(e))],
+            Err(e) => {
+                carry += dropped;
+                vec![problem(seq, &ApiError::internal(e))]
+            }
         };
         for m in messages {
             if tx.send(m).await.is_err() {
@@ -217,17 +240,27 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
         }
     }
     for f in in_flight {
-        f.abort();
+        f.task.abort();
     }
     reader.abort();
-    tracing::debug!(dropped = dropped_total, "stream closed");
+    tracing::debug!(unreported_drops = carry, "stream closed");
 }
 
-/// What a frame in flight comes to: its messages, or a request to retry
-/// (the renderer was busy) with its `dropped` count.
+/// A frame in flight: its request's `seq`, the requests dropped before it,
+/// and the task that renders and encodes it.
+struct Flight {
+    seq: u64,
+    dropped: u64,
+    task: tokio::task::JoinHandle<Answer>,
+}
+
+/// What a frame in flight comes to: its header (without `dropped`) and
+/// image, an error message, or its request back to retry (the renderer was
+/// busy).
 enum Answer {
-    Messages(Vec<Message>),
-    Busy(u64, Value, u64),
+    Frame(Value, Vec<u8>),
+    Error(Message),
+    Busy(Value),
 }
 
 /// A frame rendering: the stream's count of them, decremented (and the
@@ -242,23 +275,22 @@ impl Drop for Rendering {
 }
 
 /// Renders and encodes view request `seq`; `done` is dropped once it has rendered.
-async fn answer(s: Arc<AppState>, seq: u64, v: Value, dropped: u64, done: Rendering) -> Answer {
+async fn answer(s: Arc<AppState>, seq: u64, v: Value, done: Rendering) -> Answer {
     let rendered = render_one(&s, &v).await;
     drop(done);
     let (header, rendered, format, exposure) = match rendered {
         Ok(r) => r,
-        Err(e) if e.status == 503 => return Answer::Busy(seq, v, dropped),
-        Err(e) => return Answer::Messages(vec![problem(seq, &e)]),
+        Err(e) if e.status == 503 => return Answer::Busy(v),
+        Err(e) => return Answer::Error(problem(seq, &e)),
     };
     match super::frames::encode(&s, rendered, format, exposure).await {
         Ok(out) => {
             let mut h = header;
             h["times"] = json!(out.times);
             h["seq"] = json!(seq);
-            h["dropped"] = json!(dropped);
-            Answer::Messages(vec![Message::Text(h.to_string().into()), Message::Binary(out.bytes.into())])
+            Answer::Frame(h, out.bytes)
         }
-        Err(e) => Answer::Messages(vec![problem(seq, &e)]),
+        Err(e) => Answer::Error(problem(seq, &e)),
     }
 }
 
