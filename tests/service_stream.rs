@@ -131,6 +131,30 @@ async fn a_burst_is_answered_by_the_newest_request() {
     srv.stop().await;
 }
 
+/// Reads frames (a header, then its image) until the answer to request
+/// `last`, within 60 s each; checks that every answer is a frame and that
+/// they come in request order; returns the answered seqs and the sum of
+/// their `dropped`.
+async fn frames_until<S>(ws: &mut S, last: u64) -> (Vec<u64>, u64)
+where
+    S: StreamExt<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,
+{
+    let mut answered = Vec::new();
+    let mut dropped = 0;
+    while answered.last() != Some(&last) {
+        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an answer within 60 s");
+        let Some(Ok(Message::Text(t))) = m else { panic!("the stream ended early after {answered:?}") };
+        let h: Value = serde_json::from_str(&t).unwrap();
+        assert_eq!(h["type"], "frame", "{h}");
+        dropped += h["dropped"].as_u64().unwrap();
+        answered.push(h["seq"].as_u64().unwrap());
+        assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))), "an image after each header");
+    }
+    eprintln!("answered {answered:?}, {dropped} dropped");
+    assert!(answered.windows(2).all(|w| w[0] < w[1]), "answers in request order: {answered:?}");
+    (answered, dropped)
+}
+
 /// With two devices a stream renders two frames at once: a burst's frames
 /// reach both devices (each uploads the object), and the answers still
 /// keep the requests' order, the last request answered.
@@ -150,19 +174,7 @@ async fn a_stream_renders_on_both_devices_in_order() {
         let req = json!({"seq": seq, "object": obj, "azimuth": seq as f64 * 5.0, "width": 256, "height": 256});
         ws.send(Message::Text(req.to_string().into())).await.unwrap();
     }
-    let mut answered = Vec::new();
-    let mut dropped = 0;
-    while answered.last() != Some(&12) {
-        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an answer within 60 s");
-        let Some(Ok(Message::Text(t))) = m else { panic!("the stream ended early after {answered:?}") };
-        let h: Value = serde_json::from_str(&t).unwrap();
-        assert_eq!(h["type"], "frame", "{h}");
-        dropped += h["dropped"].as_u64().unwrap();
-        answered.push(h["seq"].as_u64().unwrap());
-        assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))), "an image after each header");
-    }
-    eprintln!("answered {answered:?}, {dropped} dropped");
-    assert!(answered.windows(2).all(|w| w[0] < w[1]), "answers in request order: {answered:?}");
+    let (answered, dropped) = frames_until(&mut ws, 12).await;
     assert_eq!(answered.len() as u64 + dropped, 12);
     assert!(answered.len() >= 2, "{answered:?}");
     assert_eq!(
@@ -199,19 +211,7 @@ async fn busy_frames_are_retried_or_counted_dropped_once() {
         tokio::time::sleep(Duration::from_millis(30)).await;
     }
     drop(slot);
-    let mut answered = Vec::new();
-    let mut dropped = 0;
-    while answered.last() != Some(&10) {
-        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an answer within 60 s");
-        let Some(Ok(Message::Text(t))) = m else { panic!("the stream ended early after {answered:?}") };
-        let h: Value = serde_json::from_str(&t).unwrap();
-        assert_eq!(h["type"], "frame", "{h}");
-        dropped += h["dropped"].as_u64().unwrap();
-        answered.push(h["seq"].as_u64().unwrap());
-        assert!(matches!(ws.next().await, Some(Ok(Message::Binary(_)))), "an image after each header");
-    }
-    eprintln!("answered {answered:?}, {dropped} dropped");
-    assert!(answered.windows(2).all(|w| w[0] < w[1]), "answers in request order: {answered:?}");
+    let (answered, dropped) = frames_until(&mut ws, 10).await;
     assert_eq!(answered.len() as u64 + dropped, 10, "answered {answered:?}, {dropped} dropped");
     assert_eq!(metric(&srv, "srtf_stream_dropped_total").await, Some(dropped as f64));
     ws.close(None).await.ok();

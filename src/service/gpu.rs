@@ -191,11 +191,6 @@ impl GpuFrames {
     pub fn is_resident(&self, id: &str) -> bool {
         self.devices.iter().any(|d| d.resident.lock().unwrap().contains(id))
     }
-
-    /// The devices' count.
-    pub fn devices(&self) -> usize {
-        self.devices.len()
-    }
 }
 
 impl FrameRenderer for GpuFrames {
@@ -294,6 +289,15 @@ impl FrameRenderer for GpuFrames {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_devices_only_on_the_software_driver_with_two_cores() {
+        assert_eq!(auto_devices(wgpu::DeviceType::Cpu, 2), 2);
+        assert_eq!(auto_devices(wgpu::DeviceType::Cpu, 16), 2);
+        assert_eq!(auto_devices(wgpu::DeviceType::Cpu, 1), 1);
+        assert_eq!(auto_devices(wgpu::DeviceType::DiscreteGpu, 16), 1);
+        assert_eq!(auto_devices(wgpu::DeviceType::IntegratedGpu, 2), 1);
+    }
 
     #[test]
     fn lru_evicts_the_least_recently_used_within_budget() {
