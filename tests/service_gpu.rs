@@ -282,38 +282,53 @@ async fn a_full_gpu_queue_is_503_with_retry_after() {
     srv.stop().await;
 }
 
-/// A frame whose request went away before the renderer reached it (a
-/// client that hung up, a request past its time limit) is skipped, not
-/// rendered, and counted; a frame whose request still waits is rendered.
-/// Deterministic: the first ticket's guard is dropped before submission.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_abandoned_frame_is_skipped_by_the_renderer() {
-    use srtf::service::render::{Prepared, Ticket};
+/// Frames of stored object `obj` with compressed material `cmp`, decoded
+/// once, as the frame endpoint hands them to the renderer: each call makes
+/// one with its ticket; `params` frames the object's mesh.
+fn preparer(
+    srv: &Server,
+    obj: &str,
+    cmp: &str,
+    params: fn(&srtf::mesh::Mesh) -> FrameParams,
+) -> impl Fn(srtf::service::render::Ticket) -> srtf::service::render::Prepared + use<> {
     use std::sync::Arc;
-    let dir = tempfile::tempdir().unwrap();
-    let srv = Server::start(dir.path(), |_| {}).await;
-    if !on_gpu(&srv, "an_abandoned_frame_is_skipped_by_the_renderer").await {
-        return;
-    }
-    let (obj, _, cmp) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
-    let store = srv.service.state.store.clone();
-    let (object, _) = srtf::object::ObjectAsset::decode(&store.read(AssetKind::Object, &obj).unwrap()).unwrap();
-    let (material, _) = srtf::compress::Compressed::decode(&store.read(AssetKind::Compressed, &cmp).unwrap()).unwrap();
-    let params = FrameParams::local(
-        srtf::render::framing_camera(&object.mesh, DVec3::Z, DVec3::Y),
-        64,
-        64,
-        DirectionalLight { direction: DVec3::Z, irradiance: [2.0; 3] },
-    );
+    let store = &srv.service.state.store;
+    let (object, _) = srtf::object::ObjectAsset::decode(&store.read(AssetKind::Object, obj).unwrap()).unwrap();
+    let (material, _) = srtf::compress::Compressed::decode(&store.read(AssetKind::Compressed, cmp).unwrap()).unwrap();
+    let params = params(&object.mesh);
     let (object, material) = (Arc::new(object), Arc::new(material));
-    let prepared = |ticket: Ticket| Prepared {
+    let (obj, cmp) = (obj.to_string(), cmp.to_string());
+    move |ticket| srtf::service::render::Prepared {
         object_id: obj.clone(),
         material_id: cmp.clone(),
         object: object.clone(),
         material: material.clone(),
         params: params.clone(),
         ticket,
-    };
+    }
+}
+
+/// A frame whose request went away before the renderer reached it (a
+/// client that hung up, a request past its time limit) is skipped, not
+/// rendered, and counted; a frame whose request still waits is rendered.
+/// Deterministic: the first ticket's guard is dropped before submission.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_abandoned_frame_is_skipped_by_the_renderer() {
+    use srtf::service::render::Ticket;
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |_| {}).await;
+    if !on_gpu(&srv, "an_abandoned_frame_is_skipped_by_the_renderer").await {
+        return;
+    }
+    let (obj, _, cmp) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let prepared = preparer(&srv, &obj, &cmp, |mesh| {
+        FrameParams::local(
+            srtf::render::framing_camera(mesh, DVec3::Z, DVec3::Y),
+            64,
+            64,
+            DirectionalLight { direction: DVec3::Z, irradiance: [2.0; 3] },
+        )
+    });
     let metrics = srv.service.state.metrics.clone();
     let renderer = srv.service.state.renderer.clone();
 
@@ -340,8 +355,7 @@ async fn an_abandoned_frame_is_skipped_by_the_renderer() {
 /// returns, so the second call picks the other device.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_devices_share_concurrent_frames_and_agree() {
-    use srtf::service::render::{Prepared, Ticket};
-    use std::sync::Arc;
+    use srtf::service::render::Ticket;
     let dir = tempfile::tempdir().unwrap();
     let srv = Server::start(dir.path(), |c| c.gpu_devices = 2).await;
     if !on_gpu(&srv, "two_devices_share_concurrent_frames_and_agree").await {
@@ -351,26 +365,18 @@ async fn two_devices_share_concurrent_frames_and_agree() {
     assert_eq!(renderer.parallelism(), 2);
     assert!(renderer.describe().ends_with(", 2 devices"), "{}", renderer.describe());
     let (obj, _, cmp) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
-    let store = srv.service.state.store.clone();
-    let (object, _) = srtf::object::ObjectAsset::decode(&store.read(AssetKind::Object, &obj).unwrap()).unwrap();
-    let (material, _) = srtf::compress::Compressed::decode(&store.read(AssetKind::Compressed, &cmp).unwrap()).unwrap();
-    let mut params = FrameParams::local(
-        srtf::render::framing_camera(&object.mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y),
-        96,
-        80,
-        DirectionalLight { direction: DVec3::new(0.5, 0.8, 0.6), irradiance: [2.0; 3] },
-    );
-    params.shadows = true;
-    let (object, material) = (Arc::new(object), Arc::new(material));
     let metrics = srv.service.state.metrics.clone();
-    let prepared = || Prepared {
-        object_id: obj.clone(),
-        material_id: cmp.clone(),
-        object: object.clone(),
-        material: material.clone(),
-        params: params.clone(),
-        ticket: Ticket::new(Some(metrics.clone())),
-    };
+    let make = preparer(&srv, &obj, &cmp, |mesh| {
+        let mut p = FrameParams::local(
+            srtf::render::framing_camera(mesh, DVec3::new(0.3, 0.5, 1.0), DVec3::Y),
+            96,
+            80,
+            DirectionalLight { direction: DVec3::new(0.5, 0.8, 0.6), irradiance: [2.0; 3] },
+        );
+        p.shadows = true;
+        p
+    });
+    let prepared = || make(Ticket::new(Some(metrics.clone())));
     // One frame alone: the first device.
     let alone = renderer.render(prepared()).await.expect("a frame renders");
     assert_eq!(metric(&srv, "srtf_gpu_uploads_total{kind=\"object\"}").await, Some(1.0));

@@ -19,8 +19,7 @@ async fn a_burst_is_answered_by_the_newest_request() {
     let dir = tempfile::tempdir().unwrap();
     let srv = Server::start(dir.path(), |_| {}).await;
     let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
-    let ws_url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.expect("the stream connects");
+    let mut ws = connect(&srv).await;
 
     // 50 requests at once: a drag across 50 azimuths.
     for seq in 1..=50u64 {
@@ -131,6 +130,14 @@ async fn a_burst_is_answered_by_the_newest_request() {
     srv.stop().await;
 }
 
+/// A WebSocket to the server's frame stream.
+async fn connect(
+    srv: &Server,
+) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
+    let url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
+    tokio_tungstenite::connect_async(&url).await.expect("the stream connects").0
+}
+
 /// Reads frames (a header, then its image) until the answer to request
 /// `last`, within 60 s each; checks that every answer is a frame and that
 /// they come in request order; returns the answered seqs and the sum of
@@ -166,8 +173,7 @@ async fn a_stream_renders_on_both_devices_in_order() {
         return;
     }
     let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
-    let ws_url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.expect("the stream connects");
+    let mut ws = connect(&srv).await;
     // Frames of 256 x 256 take tens of ms on the software driver, requests
     // arrive within a millisecond: the second starts while the first renders.
     for seq in 1..=12u64 {
@@ -201,8 +207,7 @@ async fn busy_frames_are_retried_or_counted_dropped_once() {
     })
     .await;
     let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
-    let ws_url = format!("{}/v1/stream", srv.base.replace("http://", "ws://"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.expect("the stream connects");
+    let mut ws = connect(&srv).await;
     let slot = srv.service.state.render_slots.clone().acquire_owned().await.unwrap();
     for seq in 1..=10u64 {
         let req = json!({"seq": seq, "object": obj, "azimuth": seq as f64 * 5.0, "width": 64, "height": 64});

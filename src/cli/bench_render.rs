@@ -337,21 +337,9 @@ pub fn run(a: Args) -> Result<()> {
                 render.push(f.times.render_ms);
                 readback.push(f.times.readback_ms);
             }
-            // Throughput: encode on a second thread while the next frame renders.
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Image>(1);
-            let encoder = std::thread::spawn(move || {
-                for img in rx {
-                    let _ = encode_png(&img, 0.0);
-                }
-            });
-            let t = Instant::now();
-            for p in &orbit {
-                let f = frame(&resident, p)??;
-                tx.send(f.image).map_err(|_| anyhow!("encoder stopped"))?;
-            }
-            drop(tx);
-            encoder.join().map_err(|_| anyhow!("encoder panicked"))?;
-            let fps = a.frames as f64 / t.elapsed().as_secs_f64();
+            // Throughput: encode on a second thread while the next frame
+            // renders, on the first device, then on all of them.
+            let fps = throughput(&devices[..1], &orbit)?;
             let multi =
                 if devices.len() > 1 { format!(" {:.1} |", throughput(&devices, &orbit)?) } else { String::new() };
             // The shadow map's own error, as a share of pixels (after the
@@ -408,9 +396,10 @@ pub fn run(a: Args) -> Result<()> {
 
 type Resident = Arc<(Renderer, srtf::render::gpu::GpuMaterial, srtf::render::gpu::GpuObject)>;
 
-/// Frames per second of `orbit` on several devices: frame `n` renders on
-/// device `n mod N`, N frames in flight, each PNG-encoded on one encoder
-/// thread in frame order (the service's stream with N devices).
+/// Frames per second of `orbit` on N devices (one: the plain throughput):
+/// frame `n` renders on device `n mod N`, N frames in flight, each
+/// PNG-encoded on one encoder thread in frame order while the next renders
+/// (the service's stream with N devices).
 fn throughput(devices: &[(&Gpu, Resident)], orbit: &[FrameParams]) -> Result<f64> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<Image>(1);
     let encoder = std::thread::spawn(move || {
