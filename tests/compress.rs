@@ -85,6 +85,7 @@ fn synthetic(texels: usize, n: usize, rank: usize) -> Tables {
         f_back,
         f_irra_direct: None,
         events: 0,
+        shell_depth_mm: None,
     }
 }
 

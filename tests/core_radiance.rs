@@ -61,6 +61,7 @@ fn tables(texels: usize, vary: bool, back: f32) -> Tables {
         f_back: vec![back; nt * 3],
         f_back_se: vec![0.0; nt * 3],
         events: 0,
+        shell_depth_mm: None,
     }
 }
 
@@ -83,7 +84,9 @@ fn flat_slab_with_uniform_irradiance() {
     let (mesh, _) = slab(80.0, 64).unwrap();
     let t = tables(4, false, 0.0);
     let c = core("skin1");
-    let s = CoreSettings { error: 0.0, series: Series::None, ..CoreSettings::default() };
+    // The dipole oracle: the split kernel (all of f_irra is unscattered here,
+    // so it is the dipole throughout); the walk kernel is tests/core_walk.rs's.
+    let s = CoreSettings { error: 0.0, series: Series::None, kernel: CoreKernel::Split, ..CoreSettings::default() };
     let lc = run(&mesh, &t, &c, &s);
     let centre = mesh.positions.iter().position(|p| p.length() < 1e-3).unwrap();
     let x = vertex_point(&mesh, centre, t.tile_mm, t.settings.texels);
@@ -162,7 +165,13 @@ fn sh_core_radiance_against_direct_evaluation() {
     let t = tables(8, true, 0.0);
     let c = core("skin1");
     let spacing = 0.4;
-    let s = CoreSettings { error: 0.0, series: Series::None, spacing_mm: Some(spacing), ..CoreSettings::default() };
+    let s = CoreSettings {
+        error: 0.0,
+        series: Series::None,
+        spacing_mm: Some(spacing),
+        kernel: CoreKernel::Split,
+        ..CoreSettings::default()
+    };
     let lc = run(&mesh, &t, &c, &s);
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let placed = place_samples(&mesh, spacing, s.seed);
@@ -258,7 +267,7 @@ fn object_asset_round_trip_and_corruption() {
     let (mesh, _) = uv_sphere(5.0, 12, 24).unwrap();
     let t = tables(4, true, 0.2);
     let settings = ObjectSettings {
-        core: CoreSettings { spacing_mm: Some(0.5), ..CoreSettings::default() },
+        core: CoreSettings { spacing_mm: Some(0.5), kernel: CoreKernel::Split, ..CoreSettings::default() },
         transfer: TransferSettings::default(),
     };
     let obj =
@@ -294,9 +303,8 @@ fn object_asset_round_trip_and_corruption() {
     )
     .unwrap();
     let ratio = obj.core_radiance[0] / plain.core_radiance[0];
-    // Bounced light arrives diffuse: under the default (split) kernel the series
-    // uses the diffuse-incidence dipole's total.
-    assert_eq!(settings.core.kernel, CoreKernel::Split);
+    // Bounced light arrives diffuse: under the split kernel the series uses
+    // the diffuse-incidence dipole's total.
     let want = 1.0 / (1.0 - DiffuseDipole::for_core(&core("marble")).unwrap()[0].total() * 0.2);
     assert!((ratio as f64 - want).abs() < 1e-3 * want, "series factor {ratio} vs {want}");
 }

@@ -3,10 +3,12 @@
 //! skin1 shell over a skin1 core, wrapped on a sphere, front-lit and
 //! back-lit. What remains is the model's own error: bilinear interpolation
 //! between the 8x8 sampled directions, the locally flat shell on a curved
-//! surface, the dipole, and SH truncation of `L_c`.
+//! surface, the core kernel (the near-field dipole and the walks' noise),
+//! and SH truncation of `L_c`.
 
 use glam::DVec3;
 use srtf::core::radiance::CoreSettings;
+use srtf::core::slab::CoreKernel;
 use srtf::mesh::builtin::{torus, uv_sphere};
 use srtf::object::render::compare_with_reference;
 use srtf::object::{ObjectAsset, ObjectSettings};
@@ -24,8 +26,13 @@ fn skin1() -> HomogeneousCore {
 
 /// A homogeneous skin1 shell, 0.8 mm thick, one texel, 8 x 8 directions.
 fn skin1_shell() -> Tables {
+    shell("skin1")
+}
+
+/// A homogeneous shell of a measured material, 0.8 mm thick, one texel, 8 x 8 directions.
+fn shell(material: &str) -> Tables {
     let vol = build(&PresetSpec::Homogeneous {
-        material: "skin1".into(),
+        material: material.into(),
         g: 0.0,
         dims: Some([4, 4, 16]),
         voxel_size_mm: Some(0.05),
@@ -51,51 +58,64 @@ fn sphere_front_and_back_lit() {
     let tables = skin1_shell();
     eprintln!("material: {:.1} s", t0.elapsed().as_secs_f64());
     let (mesh, _) = uv_sphere(10.0, 48, 96).unwrap();
-    let t1 = std::time::Instant::now();
-    let obj = ObjectAsset::precompute(
-        mesh,
-        &tables,
-        "skin1-homogeneous",
-        &skin1(),
-        &ObjectSettings { core: CoreSettings::default(), ..ObjectSettings::default() },
-        &|_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    eprintln!("object: {:.1} s", t1.elapsed().as_secs_f64());
-    let camera =
-        MeshCamera::Orthographic { centre: DVec3::ZERO, towards_camera: DVec3::Z, up: DVec3::Y, view_height: 22.0 };
-    // Measured (seeds fixed; reference noise 3.4-4.2 % RMS):
-    // - front-lit: relative RMS 9.4 / 9.8 / 7.0 %, means 0.91 / 0.90 / 0.94 of
-    //   the reference; the left limb (grazing light) is 0.3 of it;
-    // - back-lit: relative RMS 44 / 35 / 24 %, means 0.48 / 0.59 / 0.71.
-    // Neither 16x16 directions (42.8 % back-lit) nor 8 SH bands for L_c (45 %)
-    // change the back-lit figure: it is the core model itself (the planar
-    // dipole across a curved surface, light entering near the terminator),
-    // not interpolation or SH truncation. The bounds leave room for noise.
-    for (name, dir, bound, mean) in [
-        ("front-lit (30 deg)", DVec3::new(0.5, 0.0, 0.866), 0.13, 0.85),
-        ("back-lit (120 deg)", DVec3::new(0.866, 0.0, -0.5), 0.55, 0.4),
-    ] {
-        let lights = [DirectionalLight { direction: dir, irradiance: [1.0; 3] }];
-        let t2 = std::time::Instant::now();
-        let (c, _, _) = compare_with_reference(
-            &obj,
+    let object = |kernel: CoreKernel| {
+        let t1 = std::time::Instant::now();
+        let obj = ObjectAsset::precompute(
+            mesh.clone(),
             &tables,
+            "skin1-homogeneous",
             &skin1(),
-            &lights,
-            &camera,
-            16,
-            16,
-            &RenderSpec { spp: 512, seed: 3, max_depth: None },
+            &ObjectSettings { core: CoreSettings { kernel, ..CoreSettings::default() }, ..ObjectSettings::default() },
+            &|_| {},
+            &AtomicBool::new(false),
         )
         .unwrap();
-        eprintln!("{name}: {c:?} ({:.1} s)", t2.elapsed().as_secs_f64());
+        eprintln!("object ({kernel:?}): {:.1} s, {:?}", t1.elapsed().as_secs_f64(), obj.header.stats.walk);
+        obj
+    };
+    let (walk, split) = (object(CoreKernel::Walk), object(CoreKernel::Split));
+    assert_eq!(walk.header.settings.core.kernel, CoreKernel::Walk, "the walk kernel is the default");
+    let camera =
+        MeshCamera::Orthographic { centre: DVec3::ZERO, towards_camera: DVec3::Z, up: DVec3::Y, view_height: 22.0 };
+    let compare = |obj: &ObjectAsset, deg: f64| {
+        let a = deg.to_radians();
+        let lights = [DirectionalLight { direction: DVec3::new(a.sin(), 0.0, a.cos()), irradiance: [1.0; 3] }];
+        let spec = RenderSpec { spp: 512, seed: 3, max_depth: None };
+        compare_with_reference(obj, &tables, &skin1(), &lights, &camera, 16, 16, &spec).unwrap().0
+    };
+    // Measured with the walk kernel (seeds fixed; reference noise 3.4-5.8 %
+    // RMS), against the split kernel's figures in brackets:
+    // - 30 deg: relative RMS 5.4 / 4.5 / 4.9 % (6.5 / 6.1 / 5.2), means
+    //   1.02 / 0.98 / 0.97 (0.96 / 0.95 / 0.96);
+    // - 120 deg: RMS 30 / 30 / 23 % (44 / 35 / 24), means 0.66 / 0.66 / 0.73
+    //   (0.48 / 0.59 / 0.71);
+    // - 150 deg: RMS 62 / 64 / 53 % (75 / 66 / 53), means 0.43 / 0.38 / 0.41
+    //   (0.21 / 0.31 / 0.39).
+    // The walks' own noise is about 2 % per vertex (median), far below these.
+    // What remains behind is mostly the flat shell: under a 0.8 mm shell of
+    // 0.6 optical depths, light entering behind the limb crosses the
+    // curved shell to the front, which a planar table cannot do (with a
+    // 0.1 mm shell the 150 degree red mean is 0.80). The bounds leave room
+    // for the reference's noise.
+    for (name, deg, bound, lo) in [
+        ("front-lit", 30.0, [0.1; 3], 0.93),
+        ("back-lit", 120.0, [0.4, 0.4, 0.32], 0.58),
+        ("back-lit", 150.0, [0.7, 0.7, 0.6], 0.33),
+    ] {
+        let t2 = std::time::Instant::now();
+        let c = compare(&walk, deg);
+        eprintln!("{name} ({deg} deg): {c:?} ({:.1} s)", t2.elapsed().as_secs_f64());
         for ch in 0..3 {
-            assert!(c.relative_rms[ch] < bound, "{name} c{ch}: {c:?}");
-            assert!(c.mean_ratio[ch] > mean && c.mean_ratio[ch] < 1.1, "{name} c{ch}: {c:?}");
+            assert!(c.relative_rms[ch] < bound[ch], "{name} {deg} c{ch}: {c:?}");
+            assert!(c.mean_ratio[ch] > lo && c.mean_ratio[ch] < 1.08, "{name} {deg} c{ch}: {c:?}");
         }
     }
+    // The walks carry light through the body, which the planar dipole of the
+    // split kernel misses: the red back-lit mean, 0.21 of the reference with
+    // the split kernel, more than doubles.
+    let (w, s) = (compare(&walk, 150.0), compare(&split, 150.0));
+    eprintln!("150 deg, split kernel: {s:?}");
+    assert!(w.mean_ratio[0] > 1.6 * s.mean_ratio[0], "walk {:?} vs split {:?}", w.mean_ratio, s.mean_ratio);
 }
 
 #[test]

@@ -57,7 +57,10 @@ pub fn run(a: Args) -> Result<()> {
     let t0 = Instant::now();
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let bvh_s = t0.elapsed().as_secs_f64();
-    let settings = CoreSettings::default();
+    // The hierarchical sum over every sample: the split kernel's (the walk
+    // kernel's dipole sum stops at its split radius, and its walks are
+    // measured by tests/model_vs_mesh_reference.rs).
+    let settings = CoreSettings { kernel: srtf::core::slab::CoreKernel::Split, ..CoreSettings::default() };
     let t1 = Instant::now();
     let prepared = radiance::prepare(&mesh, &bvh, &tables, &core, &settings, &none, &cancel)?;
     let project_s = t1.elapsed().as_secs_f64();

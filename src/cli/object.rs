@@ -50,11 +50,21 @@ pub struct Args {
     /// Shell-core interreflection: footprint (default) or none (the paper's model).
     #[arg(long, default_value = "footprint")]
     pub series: String,
-    /// Core kernel: split (the dipole for the unscattered part of f_irra, the
-    /// diffuse-incidence dipole for the scattered part and the bounces) or
-    /// classical (the paper: the dipole for all of it).
-    #[arg(long, default_value = "split")]
+    /// Core kernel: walk (the split kernel within --far-radius diffusion
+    /// lengths, random walks in the core's own domain, the mesh inset by the
+    /// shell depth, beyond it: what light through the body needs), split (the
+    /// dipole for the unscattered part of f_irra, the diffuse-incidence dipole
+    /// for the scattered part and the bounces; a quick preview) or classical
+    /// (the paper: the dipole for all of it).
+    #[arg(long, default_value = "walk")]
     pub kernel: String,
+    /// Random walks of the walk kernel, in all (fewer: faster and noisier;
+    /// the object reports its core's noise).
+    #[arg(long, default_value_t = CoreSettings::default().walks)]
+    pub walks: u64,
+    /// The walk kernel's near/far split, in diffusion lengths 1/sigma_tr.
+    #[arg(long, default_value_t = CoreSettings::default().far_radius)]
+    pub far_radius: f64,
     /// Transfer quadrature order (order x 2 order directions per vertex).
     #[arg(long, default_value_t = TransferSettings::default().order)]
     pub transfer_order: usize,
@@ -106,9 +116,10 @@ pub fn run(a: Args) -> Result<()> {
         other => bail!("--series {other:?}: footprint or none"),
     };
     let kernel = match a.kernel.as_str() {
+        "walk" => CoreKernel::Walk,
         "split" => CoreKernel::Split,
         "classical" => CoreKernel::Classical,
-        other => bail!("--kernel {other:?}: split or classical"),
+        other => bail!("--kernel {other:?}: walk, split or classical"),
     };
     let settings = ObjectSettings {
         core: CoreSettings {
@@ -118,6 +129,8 @@ pub fn run(a: Args) -> Result<()> {
             error: a.error,
             series,
             kernel,
+            walks: a.walks,
+            far_radius: a.far_radius,
             ..Default::default()
         },
         transfer: TransferSettings { bands: a.bands, order: a.transfer_order },
@@ -152,6 +165,7 @@ pub fn run(a: Args) -> Result<()> {
         transfer_s = s.transfer_seconds,
         area_mm2 = s.area_mm2,
         uv_stretch = ?s.uv_stretch,
+        walk = ?s.walk,
         seconds = start.elapsed().as_secs_f64(),
         "object written"
     );

@@ -9,9 +9,12 @@
 //!   compared with.
 //! - [`radiance`]: `L_c` per vertex of a mesh in SH, with the hierarchical
 //!   evaluation of the `R_d` convolution.
+//! - [`walk`]: the far field of `L_c` by random walks in the core's own
+//!   domain, the mesh inset by the shell depth (the default kernel).
 //! - [`transfer`]: per-vertex transfer matrices `M_T` for environment light.
 
 pub mod dipole;
 pub mod radiance;
 pub mod slab;
 pub mod transfer;
+pub mod walk;

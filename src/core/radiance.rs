@@ -75,11 +75,34 @@ pub struct CoreSettings {
     /// Shell-core interreflection.
     pub series: Series,
     /// The kernel that answers the light reaching the core (the paper's:
-    /// `classical`).
+    /// `classical`; absent in older files, which were made by `split`).
     #[serde(default)]
     pub kernel: CoreKernel,
-    /// Seed of the sample placement.
+    /// Random walks of the walk kernel, in all.
+    #[serde(default = "default_walks")]
+    pub walks: u64,
+    /// The walk kernel's near/far split radius, in diffusion lengths
+    /// `1 / sigma_tr` of each channel ([`crate::core::walk::far_radii`]).
+    #[serde(default = "default_far_radius")]
+    pub far_radius: f64,
+    /// Seed of the sample placement (and of the walks).
     pub seed: u64,
+}
+
+/// The default walk count (a skin1 sphere of radius 10 mm: 4 s and a
+/// median per-vertex noise of 4 % on two cores; marble, whose walks are
+/// longer, 15 s and 1-2 %).
+pub fn default_walks() -> u64 {
+    1_000_000
+}
+
+/// The default split radius, in diffusion lengths: the planar dipole
+/// misses the unscattered light's travel along its direction before it
+/// first scatters, which carries back light past the terminator, so the
+/// walks take over early (on a back-lit skin1 sphere the red mean moves
+/// from 0.59 to 0.80 of the reference between 1 and 0.3 diffusion lengths).
+pub fn default_far_radius() -> f64 {
+    0.3
 }
 
 impl Default for CoreSettings {
@@ -91,7 +114,9 @@ impl Default for CoreSettings {
             sub_directions: 1,
             error: 0.05,
             series: Series::Footprint,
-            kernel: CoreKernel::default(),
+            kernel: CoreKernel::Walk,
+            walks: default_walks(),
+            far_radius: default_far_radius(),
             seed: 1,
         }
     }
@@ -137,6 +162,12 @@ impl CoreSettings {
         }
         if !(self.error.is_finite() && (0.0..=1.0).contains(&self.error)) {
             return bad("error must be within [0, 1]");
+        }
+        if self.walks > 100_000_000 {
+            return bad("walks must be at most 100000000");
+        }
+        if !(self.far_radius.is_finite() && self.far_radius > 0.0 && self.far_radius <= 100.0) {
+            return bad("far_radius must be within (0, 100] diffusion lengths");
         }
         if self.series == Series::Exact {
             return bad("series: \"exact\" exists for the slab only; use \"footprint\" or \"none\" on a mesh");
@@ -393,7 +424,7 @@ pub fn project(
     // The fields projected: all of f_irra, or its unscattered and scattered parts.
     let fields: Vec<Vec<f32>> = match settings.kernel {
         CoreKernel::Classical => vec![filtered_irradiance(tables, spacing)],
-        CoreKernel::Split => {
+        CoreKernel::Split | CoreKernel::Walk => {
             let direct = tables.f_irra_direct.as_ref().ok_or(MissingUnscattered)?;
             let scattered: Vec<f32> = tables.f_irra.iter().zip(direct).map(|(a, b)| a - b).collect();
             vec![filtered_field(tables, direct, spacing), filtered_field(tables, &scattered, spacing)]
@@ -556,6 +587,9 @@ pub struct Kernels<'a> {
     pub diffuse: Option<(&'a [DiffuseDipole; 3], [f64; 3])>,
     /// The near field.
     pub near: NearField,
+    /// Per channel, samples at this distance or farther are left out (the
+    /// walk kernel's far field); infinite otherwise.
+    pub cutoff: [f64; 3],
 }
 
 impl Kernels<'_> {
@@ -581,6 +615,7 @@ impl<'a> Accumulator<'a> {
     /// coefficients `coeffs` (all sets) and area `area`.
     fn add(&mut self, out: &mut [f64], r: f64, coeffs: &[f32], area: f64) {
         let near = r < self.k.near.radius;
+        let keep: [f64; 3] = std::array::from_fn(|c| if r < self.k.cutoff[c] { 1.0 } else { 0.0 });
         let per = coeffs.len() / self.k.parts();
         for p in 0..self.k.parts() {
             let rd: [f64; 3] = match (p, self.k.diffuse) {
@@ -588,9 +623,9 @@ impl<'a> Accumulator<'a> {
                     // R_x diverges like 1/r: inside the near field only the weights'
                     // shape matters, so keep them finite at a sample on the point.
                     let r = if near { r.max(0.05 * self.k.near.radius) } else { r };
-                    std::array::from_fn(|c| x[c].rd(r))
+                    std::array::from_fn(|c| keep[c] * x[c].rd(r))
                 }
-                _ => std::array::from_fn(|c| self.k.dipoles[c].rd(r)),
+                _ => std::array::from_fn(|c| keep[c] * self.k.dipoles[c].rd(r)),
             };
             let target = if near {
                 for c in 0..3 {
@@ -710,7 +745,7 @@ impl ClusterTree {
     /// clusters entirely outside the near field. Returns the number of
     /// kernel evaluations.
     pub fn evaluate(&self, dipoles: &[Dipole; 3], near: NearField, x: Vec3, error: f64, out: &mut [f64]) -> usize {
-        self.evaluate_with(Kernels { dipoles, diffuse: None, near }, x, error, out)
+        self.evaluate_with(Kernels { dipoles, diffuse: None, near, cutoff: [f64::INFINITY; 3] }, x, error, out)
     }
 
     /// [`ClusterTree::evaluate`] with both kernels of the split kernel
@@ -727,13 +762,21 @@ impl ClusterTree {
         let mut evals = 0;
         let mut stack = vec![0u32];
         let r2 = near.radius * near.radius;
+        let cut_max = kernels.cutoff.iter().copied().fold(0.0, f64::max);
         while let Some(n) = stack.pop() {
             let node = &self.nodes[n as usize];
             let leaf = node.left == u32::MAX;
             let d2 = (node.centroid - x).length_squared() as f64;
             let diag2 = (node.hi - node.lo).length_squared() as f64;
             let gap = (node.lo - x).max(x - node.hi).max(Vec3::ZERO).length_squared() as f64;
-            if gap >= r2 && diag2 < error * d2 {
+            if gap >= cut_max * cut_max {
+                // Entirely beyond every channel's cutoff.
+                continue;
+            }
+            let far2 = (node.lo - x).abs().max((node.hi - x).abs()).length_squared() as f64;
+            // A cluster must lie wholly inside or wholly beyond each channel's cutoff.
+            let inside_cut = kernels.cutoff.iter().all(|&c| c.is_infinite() || far2 < c * c || gap >= c * c);
+            if gap >= r2 && diag2 < error * d2 && inside_cut {
                 acc.add(out, d2.sqrt(), &self.sums[n as usize * nk3..(n as usize + 1) * nk3], node.area as f64);
                 evals += 1;
             } else if leaf {
@@ -755,7 +798,7 @@ impl ClusterTree {
 /// The brute-force sum `sum_i R_d(|x_i - x|) A_i G_i` over all samples,
 /// with the same near field as [`ClusterTree::evaluate`].
 pub fn brute_force(samples: &Samples, dipoles: &[Dipole; 3], near: NearField, x: Vec3) -> Vec<f64> {
-    brute_force_with(samples, Kernels { dipoles, diffuse: None, near }, x)
+    brute_force_with(samples, Kernels { dipoles, diffuse: None, near, cutoff: [f64::INFINITY; 3] }, x)
 }
 
 /// [`brute_force`] with both kernels of the split kernel.
@@ -793,6 +836,8 @@ pub struct CoreRadiance {
     pub rays: u64,
     /// Kernel evaluations per vertex, on average.
     pub evals_per_vertex: f64,
+    /// What the walks measured (the walk kernel only).
+    pub walk: Option<crate::core::walk::WalkStats>,
 }
 
 /// The spacing a computation uses: the setting, or the core's smallest
@@ -865,6 +910,11 @@ pub struct Prepared {
     pub factors: Vec<[f64; 3]>,
     /// Sample spacing, mm.
     pub spacing_mm: f64,
+    /// Per channel, the dipole sum's cutoff radius, mm (the walk kernel's
+    /// split radius; infinite for the other kernels).
+    pub cutoff: [f64; 3],
+    /// Whether the far field is walked (the walk kernel on a closed mesh).
+    pub walks: bool,
 }
 
 /// Places and projects the samples and builds the tree (`progress` gets the fraction).
@@ -886,20 +936,26 @@ pub fn prepare(
     let samples = project(mesh, bvh, tables, settings, spacing, progress, cancel)?;
     let tree = ClusterTree::new(&samples);
     let near = NearField::new(&dipoles, spacing);
-    let diffuse = (settings.kernel == CoreKernel::Split).then(|| {
+    let diffuse = matches!(settings.kernel, CoreKernel::Split | CoreKernel::Walk).then(|| {
         let x = dipoles.map(DiffuseDipole::new);
         let within = std::array::from_fn(|c| x[c].within(near.radius));
         (x, within)
     });
-    Ok(Prepared {
-        near,
-        diffuse,
-        factors: series_factors(tables, core, settings.series, settings.kernel)?,
-        samples,
-        tree,
-        dipoles,
-        spacing_mm: spacing,
-    })
+    // Walks need a closed domain: an open mesh (a patch standing for a
+    // half-space) keeps the split kernel throughout, and says so.
+    let walks = settings.kernel == CoreKernel::Walk && mesh.topology().is_watertight();
+    let (cutoff, factors) = if walks {
+        let radii = crate::core::walk::far_radii(&dipoles, core, settings.far_radius, spacing, mesh.surface_area_mm2());
+        let factors = match settings.series {
+            Series::None => vec![[1.0; 3]; tables.texels()],
+            _ => crate::core::walk::near_series(tables, core, &radii)?,
+        };
+        (radii, factors)
+    } else {
+        let kernel = if settings.kernel == CoreKernel::Walk { CoreKernel::Split } else { settings.kernel };
+        ([f64::INFINITY; 3], series_factors(tables, core, settings.series, kernel)?)
+    };
+    Ok(Prepared { near, diffuse, factors, samples, tree, dipoles, spacing_mm: spacing, cutoff, walks })
 }
 
 impl Prepared {
@@ -918,8 +974,12 @@ impl Prepared {
     ) -> Result<(Vec<f32>, usize), CoreError> {
         let nk3 = self.samples.bands * self.samples.bands * 3;
         let width = nk3 * self.samples.parts;
-        let kernels =
-            Kernels { dipoles: &self.dipoles, diffuse: self.diffuse.as_ref().map(|(x, w)| (x, *w)), near: self.near };
+        let kernels = Kernels {
+            dipoles: &self.dipoles,
+            diffuse: self.diffuse.as_ref().map(|(x, w)| (x, *w)),
+            near: self.near,
+            cutoff: self.cutoff,
+        };
         let done = AtomicUsize::new(0);
         let evals = AtomicUsize::new(0);
         let mut coeffs = vec![0f32; vertices.len() * nk3];
@@ -955,7 +1015,7 @@ impl Prepared {
 }
 
 /// `L_c` for every vertex of `mesh` (module doc). `progress` receives the
-/// fraction done (projection first, then the convolution).
+/// fraction done (projection first, then the convolution, then the walks).
 pub fn compute(
     mesh: &Mesh,
     bvh: &Bvh,
@@ -965,10 +1025,63 @@ pub fn compute(
     progress: &(dyn Fn(f64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<CoreRadiance, CoreError> {
-    let p = prepare(mesh, bvh, tables, core, settings, &|f| progress(0.6 * f), cancel)?;
+    let walk = settings.kernel == CoreKernel::Walk;
+    let (pp, pe) = if walk { (0.3, 0.1) } else { (0.6, 0.4) };
+    let p = prepare(mesh, bvh, tables, core, settings, &|f| progress(pp * f), cancel)?;
     let all: Vec<usize> = (0..mesh.positions.len()).collect();
-    let (coeffs, evals) =
-        p.evaluate(mesh, tables, &all, settings.error, false, &|f| progress(0.6 + 0.4 * f), cancel)?;
+    let (mut coeffs, evals) =
+        p.evaluate(mesh, tables, &all, settings.error, false, &|f| progress(pp + pe * f), cancel)?;
+    let mut stats = walk.then(|| crate::core::walk::WalkStats { open_mesh: true, ..Default::default() });
+    if p.walks {
+        let depth = tables.shell_depth_mm.unwrap_or(0.0);
+        let inset = crate::core::walk::Inset::new(mesh, bvh, depth);
+        let placed = place_samples(mesh, p.spacing_mm, settings.seed);
+        let input = crate::core::walk::WalkInput {
+            mesh,
+            bvh,
+            tables,
+            core,
+            samples: &p.samples,
+            placed: &placed,
+            spacing: p.spacing_mm,
+            radii: p.cutoff,
+            walks: settings.walks,
+            sub_directions: settings.sub_directions,
+            seed: settings.seed,
+        };
+        let far = crate::core::walk::far_field(&input, &inset, &|f| progress(pp + pe + (1.0 - pp - pe) * f), cancel)?;
+        let nb = settings.bands * settings.bands;
+        let mut rel: [Vec<f64>; 3] = Default::default();
+        let mut share = [0.0f64; 3];
+        for v in 0..mesh.positions.len() {
+            let f = p.factors[texel_of(mesh.uv_mm[v], tables.tile_mm, tables.settings.texels)];
+            for k in 0..nb {
+                for c in 0..3 {
+                    let i = (v * nb + k) * 3 + c;
+                    coeffs[i] = (coeffs[i] as f64 + f[c] * far.density[i] / PI) as f32;
+                }
+            }
+            for c in 0..3 {
+                let dc = coeffs[v * nb * 3 + c] as f64;
+                if dc > 0.0 {
+                    rel[c].push(f[c] * far.dc_se[v][c] / PI / dc);
+                    share[c] += f[c] * far.density[v * nb * 3 + c] / PI / dc;
+                }
+            }
+        }
+        let mut s = far.stats;
+        s.shell_depth_mm = depth;
+        for c in 0..3 {
+            let n = rel[c].len();
+            if n > 0 {
+                rel[c].sort_by(f64::total_cmp);
+                s.noise_median[c] = rel[c][n / 2];
+                s.noise_p90[c] = rel[c][(n * 9 / 10).min(n - 1)];
+                s.far_share[c] = share[c] / n as f64;
+            }
+        }
+        stats = Some(s);
+    }
     Ok(CoreRadiance {
         bands: settings.bands,
         coeffs,
@@ -976,6 +1089,7 @@ pub fn compute(
         spacing_mm: p.spacing_mm,
         rays: p.samples.rays,
         evals_per_vertex: evals as f64 / all.len() as f64,
+        walk: stats,
     })
 }
 
@@ -998,7 +1112,7 @@ pub fn direct(
     let f_irra = filtered_irradiance(tables, near.radius / NEAR_SPACINGS);
     let eps = ray_epsilon(mesh);
     let mut out = [0.0; 3];
-    let mut acc = Accumulator::new(Kernels { dipoles, diffuse: None, near }, 3);
+    let mut acc = Accumulator::new(Kernels { dipoles, diffuse: None, near, cutoff: [f64::INFINITY; 3] }, 3);
     for &(tri, b1, b2, area) in placed {
         let s = surface_point(mesh, tri as usize, b1, b2, tables.tile_mm, tables.settings.texels);
         let local = s.to_local(w_l);

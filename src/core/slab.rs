@@ -63,6 +63,10 @@ pub enum CoreKernel {
     /// dipole for the scattered part and for light bounced by the shell.
     #[default]
     Split,
+    /// The split kernel within a radius of about one diffusion length, and
+    /// random walks in the core's own domain (the mesh inset by the shell
+    /// depth) beyond it ([`crate::core::walk`]); on the slab, the split kernel.
+    Walk,
 }
 
 /// A material cannot be used with the requested kernel.
@@ -273,7 +277,7 @@ impl SlabCore {
     pub fn total_bounced(&self, kernel: CoreKernel) -> [f64; 3] {
         match kernel {
             CoreKernel::Classical => self.total(),
-            CoreKernel::Split => self.total_diffuse(),
+            CoreKernel::Split | CoreKernel::Walk => self.total_diffuse(),
         }
     }
 
@@ -290,7 +294,7 @@ impl SlabCore {
     fn bounced(&self, kernel: CoreKernel) -> &[[f64; 3]] {
         match kernel {
             CoreKernel::Classical => &self.kernel,
-            CoreKernel::Split => &self.kernel_diffuse,
+            CoreKernel::Split | CoreKernel::Walk => &self.kernel_diffuse,
         }
     }
 
@@ -357,7 +361,7 @@ impl SlabCore {
     ) -> Vec<[f64; 3]> {
         let first = match (kernel, direct) {
             (CoreKernel::Classical, _) => self.convolve(e),
-            (CoreKernel::Split, direct) => {
+            (CoreKernel::Split | CoreKernel::Walk, direct) => {
                 let direct = direct.expect("the split kernel needs the unscattered part of f_irra");
                 let scattered: Vec<[f64; 3]> =
                     e.iter().zip(direct).map(|(a, b)| std::array::from_fn(|c| a[c] - b[c])).collect();
@@ -424,8 +428,8 @@ pub fn predict(
     let e = field(&tables.f_irra, light * nt * 3);
     let direct = match (kernel, &tables.f_irra_direct) {
         (CoreKernel::Classical, _) => None,
-        (CoreKernel::Split, Some(d)) => Some(field(d, light * nt * 3)),
-        (CoreKernel::Split, None) => return Err(MissingUnscattered),
+        (CoreKernel::Split | CoreKernel::Walk, Some(d)) => Some(field(d, light * nt * 3)),
+        (CoreKernel::Split | CoreKernel::Walk, None) => return Err(MissingUnscattered),
     };
     let back = field(&tables.f_back, 0);
     let up = core.up_flux_split(&e, direct.as_deref(), &back, series, kernel);

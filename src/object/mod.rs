@@ -70,6 +70,11 @@ pub struct ObjectStats {
     /// triangle; 1 is isometric), as measured on this mesh.
     #[serde(default)]
     pub uv_stretch: Option<crate::mesh::UvStretch>,
+    /// What the core's random walks measured (the walk kernel): their count,
+    /// the shell depth the core is inset by, the thin share of the body,
+    /// and the core's estimated per-vertex noise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub walk: Option<crate::core::walk::WalkStats>,
 }
 
 /// The JSON header of an object file.
@@ -156,6 +161,7 @@ impl ObjectAsset {
                     transfer_seconds,
                     area_mm2: mesh.surface_area_mm2(),
                     uv_stretch: Some(mesh.uv_stretch()),
+                    walk: lc.walk,
                 },
             },
             mesh,

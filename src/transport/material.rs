@@ -62,6 +62,9 @@ pub struct Tables {
     pub f_irra_direct: Option<Vec<f32>>,
     /// Scattering events traced in all.
     pub events: u64,
+    /// Thickness of the shell, `nz h` in mm (the depth an object's core
+    /// starts at); `None` in files written before it was recorded.
+    pub shell_depth_mm: Option<f64>,
 }
 
 /// The JSON header of a material file.
@@ -76,6 +79,9 @@ pub struct Header {
     pub volume_id: Option<String>,
     /// Scattering events traced.
     pub events: u64,
+    /// Thickness of the shell, mm (absent in older files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shell_depth_mm: Option<f64>,
 }
 
 impl Tables {
@@ -105,6 +111,7 @@ impl Tables {
             tile_mm: self.tile_mm,
             volume_id: volume_id.map(str::to_string),
             events: self.events,
+            shell_depth_mm: self.shell_depth_mm,
         };
         let mut payload = Vec::new();
         for a in [
@@ -151,6 +158,7 @@ impl Tables {
             f_back_se: vec![],
             f_irra_direct: None,
             events: d.header.events,
+            shell_depth_mm: d.header.shell_depth_mm,
         };
         t.f_irra = r.f32s(li, "f_irra")?;
         t.f_irra_se = r.f32s(li, "f_irra_se")?;

@@ -692,6 +692,7 @@ impl<'a> Precompute<'a> {
             f_back: core.f_back,
             f_back_se: core.f_back_se,
             events: lights.iter().map(|l| l.events).sum::<u64>() + core.events,
+            shell_depth_mm: Some(self.vol.thickness()),
         }
     }
 }
