@@ -324,3 +324,26 @@ fn bad_settings_are_refused() {
         assert!(matches!(r, Err(radiance::CoreError::Settings(_))), "{s:?}");
     }
 }
+
+#[test]
+fn an_absorber_core_gives_a_shell_only_object() {
+    // `srtf object --core absorber`: L_c = 0 at every vertex (frames show
+    // f_shell alone), the same transfer matrices as over a scattering core,
+    // and a header whose core is null, which round-trips.
+    let (mesh, _) = uv_sphere(5.0, 12, 24).unwrap();
+    let t = tables(4, true, 0.2);
+    let settings = ObjectSettings::default();
+    let cancel = AtomicBool::new(false);
+    let a = ObjectAsset::precompute_absorber(mesh.clone(), &t, "m", &settings, &|_| {}, &cancel).unwrap();
+    let b = ObjectAsset::precompute(mesh.clone(), &t, "m", &core("marble"), &settings, &|_| {}, &cancel).unwrap();
+    assert!(a.header.core.is_none());
+    assert_eq!(a.core_radiance.len(), b.core_radiance.len());
+    assert!(a.core_radiance.iter().all(|&x| x == 0.0));
+    assert!(b.core_radiance.iter().any(|&x| x > 0.0));
+    assert_eq!(a.transfer, b.transfer);
+    let (back, _) = ObjectAsset::decode(&a.encode()).unwrap();
+    assert_eq!(back.header, a.header);
+    assert_eq!(back.core_radiance, a.core_radiance);
+    let json = String::from_utf8_lossy(&a.encode()).into_owned();
+    assert!(json.contains("\"core\":null"), "the header says the core is the absorber");
+}

@@ -28,8 +28,9 @@ pub struct Args {
     /// Millimetres per file unit for OBJ and PLY (glTF is in metres).
     #[arg(long, default_value_t = 1.0)]
     pub scale: f64,
-    /// The core: a measured material name (marble, skin1, ...) or a JSON core
-    /// as in the scene document, e.g. '{"sigma_s":[1,1,1],"sigma_a":[0.01,0.02,0.03],"g":0}'.
+    /// The core: a measured material name (marble, skin1, ...), a JSON core
+    /// as in the scene document, e.g. '{"sigma_s":[1,1,1],"sigma_a":[0.01,0.02,0.03],"g":0}',
+    /// or "absorber" (L_c = 0: frames show f_shell alone).
     #[arg(long, default_value = "marble")]
     pub core: String,
     /// Output object file.
@@ -73,7 +74,15 @@ pub struct Args {
     pub threads: Option<usize>,
 }
 
-/// The core a `--core` argument names.
+/// The core a `--core` argument names; `None` for "absorber".
+pub fn parse_core_or_absorber(s: &str) -> Result<Option<HomogeneousCore>> {
+    if s.trim() == "absorber" {
+        return Ok(None);
+    }
+    parse_core(s).map(Some)
+}
+
+/// The scattering core a `--core` argument names.
 pub fn parse_core(s: &str) -> Result<HomogeneousCore> {
     let spec: CoreSpec = if s.trim_start().starts_with('{') {
         serde_json::from_str(s).context("parsing --core JSON")?
@@ -108,7 +117,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let (tables, _, material_id) =
         Tables::load(&a.material).with_context(|| format!("reading material {}", a.material.display()))?;
-    let core = parse_core(&a.core)?;
+    let core = parse_core_or_absorber(&a.core)?;
     let mesh = load_mesh(a.mesh.as_ref(), a.builtin.as_deref(), a.scale)?;
     let series = match a.series.as_str() {
         "footprint" => Series::Footprint,
@@ -144,15 +153,11 @@ pub fn run(a: Args) -> Result<()> {
     }
     let bar = super::progress::bar(1000, "object");
     let start = Instant::now();
-    let obj = ObjectAsset::precompute(
-        mesh,
-        &tables,
-        &material_id,
-        &core,
-        &settings,
-        &|f| bar.set_position((f * 1000.0) as u64),
-        &cancel,
-    )?;
+    let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
+    let obj = match &core {
+        Some(core) => ObjectAsset::precompute(mesh, &tables, &material_id, core, &settings, &progress, &cancel)?,
+        None => ObjectAsset::precompute_absorber(mesh, &tables, &material_id, &settings, &progress, &cancel)?,
+    };
     bar.finish_and_clear();
     let id = obj.save(&a.output).with_context(|| format!("writing {}", a.output.display()))?;
     let s = &obj.header.stats;

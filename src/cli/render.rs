@@ -102,18 +102,26 @@ pub fn run(a: Args) -> Result<()> {
             } else {
                 scene.mesh()?.ok_or_else(|| anyhow!("object: the document names no mesh"))?
             };
-            let core = scene.core_medium()?.ok_or_else(|| {
-                anyhow!("core: the real-time renderer needs a medium below the shell, not an absorber")
-            })?;
-            let o = ObjectAsset::precompute(
-                mesh,
-                &tables,
-                &material_id,
-                &core,
-                &ObjectSettings::default(),
-                &|_| {},
-                &cancel,
-            )?;
+            // An absorber core gives L_c = 0: the frame shows f_shell alone.
+            let o = match scene.core_medium()? {
+                Some(core) => ObjectAsset::precompute(
+                    mesh,
+                    &tables,
+                    &material_id,
+                    &core,
+                    &ObjectSettings::default(),
+                    &|_| {},
+                    &cancel,
+                )?,
+                None => ObjectAsset::precompute_absorber(
+                    mesh,
+                    &tables,
+                    &material_id,
+                    &ObjectSettings::default(),
+                    &|_| {},
+                    &cancel,
+                )?,
+            };
             if let Some(p) = &a.save_object {
                 o.save(p)?;
             }

@@ -83,8 +83,9 @@ pub struct ObjectStats {
 pub struct Header {
     /// Content id of the material asset.
     pub material_id: String,
-    /// The core below the shell.
-    pub core: HomogeneousCore,
+    /// The core below the shell; `None` (`null`) for the perfect absorber:
+    /// `L_c = 0`, so frames show `f_shell` alone.
+    pub core: Option<HomogeneousCore>,
     /// Settings used.
     pub settings: ObjectSettings,
     /// Vertex count.
@@ -110,6 +111,16 @@ pub struct ObjectAsset {
     pub transfer: Vec<f32>,
 }
 
+/// The settings and the mesh size an object precompute accepts.
+fn check(mesh: &Mesh, settings: &ObjectSettings) -> Result<(), CoreError> {
+    settings.core.validate()?;
+    settings.transfer.validate()?;
+    if mesh.positions.len() > MAX_VERTICES {
+        return Err(CoreError::Mesh(format!("{} vertices; at most {MAX_VERTICES}", mesh.positions.len())));
+    }
+    Ok(())
+}
+
 impl ObjectAsset {
     /// SH bands of `L_c`.
     pub fn core_bands(&self) -> usize {
@@ -132,11 +143,7 @@ impl ObjectAsset {
         progress: &(dyn Fn(f64) + Sync),
         cancel: &AtomicBool,
     ) -> Result<ObjectAsset, CoreError> {
-        settings.core.validate()?;
-        settings.transfer.validate()?;
-        if mesh.positions.len() > MAX_VERTICES {
-            return Err(CoreError::Mesh(format!("{} vertices; at most {MAX_VERTICES}", mesh.positions.len())));
-        }
+        check(&mesh, settings)?;
         let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
         let t0 = Instant::now();
         let lc = radiance::compute(&mesh, &bvh, tables, core, &settings.core, &|f| progress(0.7 * f), cancel)?;
@@ -147,7 +154,7 @@ impl ObjectAsset {
         Ok(ObjectAsset {
             header: Header {
                 material_id: material_id.to_string(),
-                core: *core,
+                core: Some(*core),
                 settings: settings.clone(),
                 vertices: mesh.positions.len(),
                 triangles: mesh.triangles.len(),
@@ -166,6 +173,47 @@ impl ObjectAsset {
             },
             mesh,
             core_radiance: lc.coeffs,
+            transfer: tr.matrices,
+        })
+    }
+
+    /// An object over the perfect absorber: the transfer matrices of `mesh`
+    /// and `L_c = 0` (shell-only frames, in which `f_shell` can be checked
+    /// as an image). `settings.core` sets only the SH band count of `L_c`.
+    pub fn precompute_absorber(
+        mesh: Mesh,
+        tables: &Tables,
+        material_id: &str,
+        settings: &ObjectSettings,
+        progress: &(dyn Fn(f64) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<ObjectAsset, CoreError> {
+        check(&mesh, settings)?;
+        if mesh.positions.is_empty() || mesh.triangles.is_empty() {
+            return Err(CoreError::Mesh("no triangles".into()));
+        }
+        let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+        let t1 = Instant::now();
+        let tr = transfer::compute(&mesh, &bvh, &settings.transfer, progress, cancel)?;
+        let transfer_seconds = t1.elapsed().as_secs_f64();
+        Ok(ObjectAsset {
+            header: Header {
+                material_id: material_id.to_string(),
+                core: None,
+                settings: settings.clone(),
+                vertices: mesh.positions.len(),
+                triangles: mesh.triangles.len(),
+                tile_mm: tables.tile_mm,
+                stats: ObjectStats {
+                    rays: tr.rays,
+                    transfer_seconds,
+                    area_mm2: mesh.surface_area_mm2(),
+                    uv_stretch: Some(mesh.uv_stretch()),
+                    ..ObjectStats::default()
+                },
+            },
+            core_radiance: vec![0.0; mesh.positions.len() * settings.core.bands.pow(2) * 3],
+            mesh,
             transfer: tr.matrices,
         })
     }

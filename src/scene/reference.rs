@@ -93,7 +93,7 @@ impl Scene {
             .into());
         };
         let (mesh, asset_core) = match self.load_object_asset()? {
-            Some((asset, _)) => (asset.mesh, Some(asset.header.core)),
+            Some((asset, _)) => (asset.mesh, asset.header.core),
             None => (self.mesh()?.expect("a mesh object has a mesh"), None),
         };
         if let Some(asset_core) = asset_core
