@@ -10,7 +10,7 @@ use glam::DVec3;
 use srtf::core::radiance::CoreSettings;
 use srtf::core::slab::CoreKernel;
 use srtf::mesh::builtin::{torus, uv_sphere};
-use srtf::object::render::compare_with_reference;
+use srtf::object::render::{Comparison, compare_with_reference};
 use srtf::object::{ObjectAsset, ObjectSettings};
 use srtf::reference::DirectionalLight;
 use srtf::reference::mesh::MeshCamera;
@@ -52,37 +52,43 @@ fn shell(material: &str) -> Tables {
     Precompute::new(&vol, s).unwrap().run(&|_| {}, &AtomicBool::new(false)).unwrap()
 }
 
+/// The sphere of radius 10 mm (48 x 96 vertices) under `tables` over `core`,
+/// with the walk kernel and with the split kernel.
+fn sphere_objects(tables: &Tables, core: &HomogeneousCore) -> (ObjectAsset, ObjectAsset) {
+    let (mesh, _) = uv_sphere(10.0, 48, 96).unwrap();
+    let object = |kernel: CoreKernel| {
+        let t = std::time::Instant::now();
+        let settings =
+            ObjectSettings { core: CoreSettings { kernel, ..CoreSettings::default() }, ..ObjectSettings::default() };
+        let obj =
+            ObjectAsset::precompute(mesh.clone(), tables, "shell", core, &settings, &|_| {}, &AtomicBool::new(false))
+                .unwrap();
+        eprintln!("object ({kernel:?}): {:.1} s, {:?}", t.elapsed().as_secs_f64(), obj.header.stats.walk);
+        obj
+    };
+    (object(CoreKernel::Walk), object(CoreKernel::Split))
+}
+
+/// The sphere seen along +z (orthographic, 16 x 16 pixels), lit `deg`
+/// degrees from the camera in the xz plane, against the mesh reference at
+/// 512 spp with `seed`.
+fn lit_from(obj: &ObjectAsset, tables: &Tables, core: &HomogeneousCore, deg: f64, seed: u64) -> Comparison {
+    let camera =
+        MeshCamera::Orthographic { centre: DVec3::ZERO, towards_camera: DVec3::Z, up: DVec3::Y, view_height: 22.0 };
+    let a = deg.to_radians();
+    let lights = [DirectionalLight { direction: DVec3::new(a.sin(), 0.0, a.cos()), irradiance: [1.0; 3] }];
+    let spec = RenderSpec { spp: 512, seed, max_depth: None };
+    compare_with_reference(obj, tables, core, &lights, &camera, 16, 16, &spec).unwrap().0
+}
+
 #[test]
 fn sphere_front_and_back_lit() {
     let t0 = std::time::Instant::now();
     let tables = skin1_shell();
     eprintln!("material: {:.1} s", t0.elapsed().as_secs_f64());
-    let (mesh, _) = uv_sphere(10.0, 48, 96).unwrap();
-    let object = |kernel: CoreKernel| {
-        let t1 = std::time::Instant::now();
-        let obj = ObjectAsset::precompute(
-            mesh.clone(),
-            &tables,
-            "skin1-homogeneous",
-            &skin1(),
-            &ObjectSettings { core: CoreSettings { kernel, ..CoreSettings::default() }, ..ObjectSettings::default() },
-            &|_| {},
-            &AtomicBool::new(false),
-        )
-        .unwrap();
-        eprintln!("object ({kernel:?}): {:.1} s, {:?}", t1.elapsed().as_secs_f64(), obj.header.stats.walk);
-        obj
-    };
-    let (walk, split) = (object(CoreKernel::Walk), object(CoreKernel::Split));
+    let (walk, split) = sphere_objects(&tables, &skin1());
     assert_eq!(walk.header.settings.core.kernel, CoreKernel::Walk, "the walk kernel is the default");
-    let camera =
-        MeshCamera::Orthographic { centre: DVec3::ZERO, towards_camera: DVec3::Z, up: DVec3::Y, view_height: 22.0 };
-    let compare = |obj: &ObjectAsset, deg: f64| {
-        let a = deg.to_radians();
-        let lights = [DirectionalLight { direction: DVec3::new(a.sin(), 0.0, a.cos()), irradiance: [1.0; 3] }];
-        let spec = RenderSpec { spp: 512, seed: 3, max_depth: None };
-        compare_with_reference(obj, &tables, &skin1(), &lights, &camera, 16, 16, &spec).unwrap().0
-    };
+    let compare = |obj: &ObjectAsset, deg: f64| lit_from(obj, &tables, &skin1(), deg, 3);
     // Measured with the walk kernel (seeds fixed; reference noise 3.4-5.8 %
     // RMS), against the split kernel's figures in brackets:
     // - 30 deg: relative RMS 5.4 / 4.5 / 4.9 % (6.5 / 6.1 / 5.2), means
@@ -162,5 +168,32 @@ fn torus_front_and_back_lit() {
             assert!(c.relative_rms[ch] < bound, "{name} c{ch}: {c:?}");
             assert!(c.mean_ratio[ch] > mean && c.mean_ratio[ch] < 1.1, "{name} c{ch}: {c:?}");
         }
+    }
+}
+
+#[test]
+fn marble_sphere_side_and_back_lit() {
+    // Marble's diffusion lengths (8.5 / 5.6 / 3.9 mm) are comparable with the
+    // sphere (r = 10 mm), so light through the body matters at every angle
+    // past the side. Measured (seed 5; reference noise 4.0-4.3 % RMS at 90
+    // deg, 7.4-10 % at 150), split kernel in brackets: 90 deg means 0.93 /
+    // 0.95 / 0.95 (0.88 / 0.90 / 0.91), RMS 7.6 / 6.5 / 6.5 % (10 / 9.2 /
+    // 9.0); 150 deg means 0.72 / 0.68 / 0.70 (0.41 / 0.45 / 0.54).
+    let tables = shell("marble");
+    let marble = HomogeneousCore::measured("marble", 0.0).unwrap();
+    let (walk, split) = sphere_objects(&tables, &marble);
+    let compare = |obj: &ObjectAsset, deg: f64| lit_from(obj, &tables, &marble, deg, 5);
+    let (w90, s90) = (compare(&walk, 90.0), compare(&split, 90.0));
+    let (w150, s150) = (compare(&walk, 150.0), compare(&split, 150.0));
+    eprintln!("90 deg: walk {w90:?}\n        split {s90:?}\n150 deg: walk {w150:?}\n        split {s150:?}");
+    for c in 0..3 {
+        // Side light: within 12 % (the flat shell's grazing-light error stays),
+        // and closer than the split kernel.
+        assert!((w90.mean_ratio[c] - 1.0).abs() < 0.12, "90 deg c{c}: {w90:?}");
+        assert!(w90.mean_ratio[c] > s90.mean_ratio[c], "90 deg c{c}: walk {w90:?} split {s90:?}");
+        assert!(w90.relative_rms[c] < 0.12, "90 deg c{c}: {w90:?}");
+        // Back light: the walks carry what the dipole loses (1.2x at least;
+        // measured 1.3-1.9x).
+        assert!(w150.mean_ratio[c] > 1.2 * s150.mean_ratio[c] && w150.mean_ratio[c] < 1.1, "150 deg c{c}: {w150:?}");
     }
 }
