@@ -168,12 +168,13 @@ fn seed_demo(service: Service) {
                 }
             };
             let core = srtf::scene::HomogeneousCore::measured("marble", 0.0).context("marble core")?;
-            let spec = JobSpec::Object {
-                mesh: MeshSource::Builtin(item.mesh.into()),
-                material,
-                core,
-                settings: srtf::object::ObjectSettings::default(),
-            };
+            // The quick items preview the core with the split kernel (no
+            // walks: on screen sooner); the full ones use the default.
+            let mut settings = srtf::object::ObjectSettings::default();
+            if item.budget == 0 {
+                settings.core.kernel = srtf::core::slab::CoreKernel::Split;
+            }
+            let spec = JobSpec::Object { mesh: MeshSource::Builtin(item.mesh.into()), material, core, settings };
             st.jobs.submit(spec, &format!("{} ({label})", item.name))?;
             tracing::info!("demo: {} ({label}) queued", item.name);
         }
