@@ -29,7 +29,10 @@
 //!   dipole, `<f_back>` its footprint average); longer legs are walked.
 //!
 //! `R_c = clamp(far_radius / sigma_tr,c, near radius, sqrt(area) / 8)`;
-//! the kernel density radius is `max(KDE_WIDTH R_c, spacing)`.
+//! the kernel density radius is `max(KDE_WIDTH R_c, spacing)`. A channel
+//! that does not scatter, or one too dense to walk
+//! ([`MAX_DIFFUSION_EVENTS`]), is not walked: its dipole sum covers every
+//! distance.
 //! Walks are split evenly over the channels, and within a channel over the
 //! two parts of `f_irra` in proportion to their flux; each picks its entry
 //! sample by stratified sampling of the sample fluxes. Each walk's random
@@ -38,9 +41,9 @@
 //!
 //! An open mesh (a patch standing for a half-space) bounds no domain, so
 //! there the split kernel answers everything and [`WalkStats::open_mesh`]
-//! says so. Where the body is thinner than `2d` (along the inward normal), the inset
-//! would fold: the depth there is clamped to `0.4` of the thickness and the
-//! vertex counted as thin in [`WalkStats`].
+//! says so. Where the body is thinner than `2d` (along the inward
+//! normal), the inset would fold: the depth there is clamped to `0.4` of
+//! the thickness and the vertex counted as thin in [`WalkStats`].
 
 use std::collections::HashMap;
 use std::f64::consts::PI;
