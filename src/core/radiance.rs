@@ -89,9 +89,9 @@ pub struct CoreSettings {
     pub seed: u64,
 }
 
-/// The default walk count (a skin1 sphere of radius 10 mm: 4 s and a
-/// median per-vertex noise of 4 % on two cores; marble, whose walks are
-/// longer, 15 s and 1-2 %).
+/// The default walk count (a skin1 sphere of radius 10 mm: 3 s and a
+/// median per-vertex noise of about 2 % on two cores; marble, whose walks
+/// are longer, 16 s and 1-2 %; BENCHMARKS.md, "Curved objects").
 pub fn default_walks() -> u64 {
     1_000_000
 }
@@ -99,8 +99,9 @@ pub fn default_walks() -> u64 {
 /// The default split radius, in diffusion lengths: the planar dipole
 /// misses the unscattered light's travel along its direction before it
 /// first scatters, which carries back light past the terminator, so the
-/// walks take over early (on a back-lit skin1 sphere the red mean moves
-/// from 0.59 to 0.80 of the reference between 1 and 0.3 diffusion lengths).
+/// walks take over early (on a skin1 sphere under a 0.1 mm shell, lit
+/// from 150 degrees, the red mean moves from 0.59 to 0.80 of the reference
+/// between 1 and 0.3 diffusion lengths).
 pub fn default_far_radius() -> f64 {
     0.3
 }
