@@ -98,11 +98,12 @@ fn sphere_front_and_back_lit() {
     // - 150 deg: RMS 62 / 64 / 53 % (75 / 66 / 53), means 0.43 / 0.38 / 0.41
     //   (0.21 / 0.31 / 0.39).
     // The walks' own noise is about 2 % per vertex (median), far below these.
-    // What remains behind is mostly the flat shell: under a 0.8 mm shell of
+    // Part of what remains behind is the flat shell: under a 0.8 mm shell of
     // 0.6 optical depths, light entering behind the limb crosses the
     // curved shell to the front, which a planar table cannot do (with a
-    // 0.1 mm shell the 150 degree red mean is 0.80). The bounds leave room
-    // for the reference's noise.
+    // 0.1 mm shell the 150 degree red mean is 0.63; the rest of that
+    // deficit is not yet traced). The bounds leave room for the reference's
+    // noise.
     for (name, deg, bound, lo) in [
         ("front-lit", 30.0, [0.1; 3], 0.93),
         ("back-lit", 120.0, [0.4, 0.4, 0.32], 0.58),

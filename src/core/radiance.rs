@@ -100,7 +100,7 @@ pub fn default_walks() -> u64 {
 /// misses the unscattered light's travel along its direction before it
 /// first scatters, which carries back light past the terminator, so the
 /// walks take over early (on a skin1 sphere under a 0.1 mm shell, lit
-/// from 150 degrees, the red mean moves from 0.59 to 0.80 of the reference
+/// from 150 degrees, the red mean moves from 0.54 to 0.63 of the reference
 /// between 1 and 0.3 diffusion lengths).
 pub fn default_far_radius() -> f64 {
     0.3
