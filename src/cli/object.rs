@@ -154,10 +154,8 @@ pub fn run(a: Args) -> Result<()> {
     let bar = super::progress::bar(1000, "object");
     let start = Instant::now();
     let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
-    let obj = match &core {
-        Some(core) => ObjectAsset::precompute(mesh, &tables, &material_id, core, &settings, &progress, &cancel)?,
-        None => ObjectAsset::precompute_absorber(mesh, &tables, &material_id, &settings, &progress, &cancel)?,
-    };
+    let obj =
+        ObjectAsset::precompute_or_absorber(mesh, &tables, &material_id, core.as_ref(), &settings, &progress, &cancel)?;
     bar.finish_and_clear();
     let id = obj.save(&a.output).with_context(|| format!("writing {}", a.output.display()))?;
     let s = &obj.header.stats;

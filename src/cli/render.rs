@@ -103,25 +103,17 @@ pub fn run(a: Args) -> Result<()> {
                 scene.mesh()?.ok_or_else(|| anyhow!("object: the document names no mesh"))?
             };
             // An absorber core gives L_c = 0: the frame shows f_shell alone.
-            let o = match scene.core_medium()? {
-                Some(core) => ObjectAsset::precompute(
-                    mesh,
-                    &tables,
-                    &material_id,
-                    &core,
-                    &ObjectSettings::default(),
-                    &|_| {},
-                    &cancel,
-                )?,
-                None => ObjectAsset::precompute_absorber(
-                    mesh,
-                    &tables,
-                    &material_id,
-                    &ObjectSettings::default(),
-                    &|_| {},
-                    &cancel,
-                )?,
-            };
+            let core = scene.core_medium()?;
+            let settings = ObjectSettings::default();
+            let o = ObjectAsset::precompute_or_absorber(
+                mesh,
+                &tables,
+                &material_id,
+                core.as_ref(),
+                &settings,
+                &|_| {},
+                &cancel,
+            )?;
             if let Some(p) = &a.save_object {
                 o.save(p)?;
             }

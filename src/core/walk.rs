@@ -337,6 +337,7 @@ pub fn far_field(
             let mut out = Vec::new();
             let mut events = 0u64;
             let mut y = vec![0.0; nb];
+            let mut f = vec![0.0f64; dirs.dirs.len()];
             for j in a..b {
                 let mut rng = Stream::new(input.seed, 0x5741_4C4B, src.first + j);
                 // Stratified pick of the entry sample.
@@ -361,15 +362,13 @@ pub fn far_field(
                     (Some(field), 0) => {
                         // The unscattered part: a light direction with probability
                         // proportional to its unshadowed flux, then its shadow ray.
-                        let f: Vec<f64> = (0..dirs.dirs.len())
-                            .map(|d| {
-                                dirs.weights[d]
-                                    * dirs.lookups[d]
-                                        .iter()
-                                        .map(|&(l, wt)| wt * field[(l * nt + x.texel) * 3 + c] as f64)
-                                        .sum::<f64>()
-                            })
-                            .collect();
+                        for (d, f) in f.iter_mut().enumerate() {
+                            *f = dirs.weights[d]
+                                * dirs.lookups[d]
+                                    .iter()
+                                    .map(|&(l, wt)| wt * field[(l * nt + x.texel) * 3 + c] as f64)
+                                    .sum::<f64>();
+                        }
                         let total: f64 = f.iter().sum();
                         if !(total > 0.0) {
                             continue;

@@ -118,6 +118,9 @@ fn check(mesh: &Mesh, settings: &ObjectSettings) -> Result<(), CoreError> {
     if mesh.positions.len() > MAX_VERTICES {
         return Err(CoreError::Mesh(format!("{} vertices; at most {MAX_VERTICES}", mesh.positions.len())));
     }
+    if mesh.positions.is_empty() || mesh.triangles.is_empty() {
+        return Err(CoreError::Mesh("no triangles".into()));
+    }
     Ok(())
 }
 
@@ -177,6 +180,23 @@ impl ObjectAsset {
         })
     }
 
+    /// [`ObjectAsset::precompute`] over `core`, or
+    /// [`ObjectAsset::precompute_absorber`] where `core` is `None`.
+    pub fn precompute_or_absorber(
+        mesh: Mesh,
+        tables: &Tables,
+        material_id: &str,
+        core: Option<&HomogeneousCore>,
+        settings: &ObjectSettings,
+        progress: &(dyn Fn(f64) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<ObjectAsset, CoreError> {
+        match core {
+            Some(c) => Self::precompute(mesh, tables, material_id, c, settings, progress, cancel),
+            None => Self::precompute_absorber(mesh, tables, material_id, settings, progress, cancel),
+        }
+    }
+
     /// An object over the perfect absorber: the transfer matrices of `mesh`
     /// and `L_c = 0` (shell-only frames, in which `f_shell` can be checked
     /// as an image). `settings.core` sets only the SH band count of `L_c`.
@@ -189,9 +209,6 @@ impl ObjectAsset {
         cancel: &AtomicBool,
     ) -> Result<ObjectAsset, CoreError> {
         check(&mesh, settings)?;
-        if mesh.positions.is_empty() || mesh.triangles.is_empty() {
-            return Err(CoreError::Mesh("no triangles".into()));
-        }
         let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
         let t1 = Instant::now();
         let tr = transfer::compute(&mesh, &bvh, &settings.transfer, progress, cancel)?;
