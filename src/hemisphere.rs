@@ -15,7 +15,9 @@
 //! where tabulated functions vary fastest (`mu_l / (mu_l + mu_v)`, long
 //! grazing paths), and spread near the pole, where they are flat. Samples sit
 //! at the centres of an `n x n` grid of cells in `t`,
-//! `t_i = -1 + (2i+1)/n`; sample `s = j * n + i`. Lookup is bilinear in
+//! `t_i = -1 + (2i+1)/n`; sample `s = j * n + i`. For odd `n` the centre
+//! sample, `s = (n^2 - 1) / 2`, is the pole; the default grid is 9 x 9 for
+//! that reason (`transport::DEFAULT_DIRECTIONS`). Lookup is bilinear in
 //! `(t_a, t_b)`. Beyond the outermost ring a light-direction table ramps
 //! linearly to a virtual zero node on the horizon ([`Edge::Zero`]: `f_shell`
 //! and `f_irra` per unit `E_perp` vanish like `mu_l`), and a view-direction

@@ -47,6 +47,9 @@ async fn upload_precompute_and_render() {
     assert_eq!(st, 202, "{sub}");
     let jid = sub["job"]["id"].as_str().unwrap().to_string();
     assert_eq!(sub["job"]["kind"], "material");
+    // No light group given: all the lights (light_n^2 = 16), not the
+    // default grid's 81, which a 4 x 4 grid would refuse.
+    assert_eq!(sub["job"]["inputs"]["settings"]["light_group"], 16, "{sub}");
     let mut resp = http.get(srv.url(&format!("/v1/jobs/{jid}/events"))).send().await.unwrap();
     assert_eq!(resp.status(), 200);
     assert!(resp.headers()["content-type"].to_str().unwrap().starts_with("text/event-stream"));

@@ -303,6 +303,91 @@ fn bilinear_lookup_error_of_the_parameterisation() {
     }
 }
 
+/// Interpolation error of a table of `f(view, light)` sampled on the `n x n`
+/// grid, read with the renderer's lookup (piecewise linear, zero light edge,
+/// linear view edge) at directions off the nodes: (rel RMS and worst over
+/// view and light down to `mu = 0.1`, worst at normal incidence for both,
+/// worst with view or light or both at 80 degrees).
+fn grid_interpolation_error(n: usize, f: &dyn Fn(glam::DVec3, glam::DVec3) -> f64) -> [f64; 4] {
+    let dir = |mu: f64, phi: f64| {
+        let s = (1.0f64 - mu * mu).max(0.0).sqrt();
+        glam::DVec3::new(s * phi.cos(), s * phi.sin(), mu)
+    };
+    let h = Hemisphere::new(n);
+    let table: Vec<Vec<f64>> =
+        (0..h.count()).map(|l| (0..h.count()).map(|v| f(h.direction(v), h.direction(l))).collect()).collect();
+    let look = |wv, wl| {
+        let mut got = 0.0;
+        for (ls, lw) in h.lookup_taps(wl, Edge::Zero, Taps::Linear) {
+            for (vs, vw) in h.lookup_taps(wv, Edge::Linear, Taps::Linear) {
+                got += lw * vw * table[ls][vs];
+            }
+        }
+        got
+    };
+    let rel = |wv, wl| {
+        let exact = f(wv, wl);
+        (look(wv, wl) - exact) / exact
+    };
+    let (mut sq, mut worst) = (0.0, 0.0f64);
+    let m = 40;
+    for i in 0..m {
+        for j in 0..m {
+            // Offsets keep the points off the nodes.
+            let (mv, ml) = (0.1 + 0.9 * (i as f64 + 0.37) / m as f64, 0.1 + 0.9 * (j as f64 + 0.61) / m as f64);
+            let (wv, wl) = (dir(mv, 0.7 * i as f64), dir(ml, 2.9 + 1.3 * j as f64));
+            let exact = f(wv, wl);
+            let e = look(wv, wl) - exact;
+            sq += (e * e) / (exact * exact);
+            worst = worst.max((e / exact).abs());
+        }
+    }
+    let (normal, mut at80) = (rel(glam::DVec3::Z, glam::DVec3::Z).abs(), 0.0f64);
+    let c80 = 80f64.to_radians().cos();
+    for k in 0..64 {
+        let phi = 0.1 * k as f64;
+        for (wv, wl) in
+            [(glam::DVec3::Z, dir(c80, phi)), (dir(c80, phi), glam::DVec3::Z), (dir(c80, phi), dir(c80, phi + 3.0))]
+        {
+            at80 = at80.max(rel(wv, wl).abs());
+        }
+    }
+    [(sq / (m * m) as f64).sqrt(), worst, normal, at80]
+}
+
+#[test]
+fn interpolation_error_of_the_default_grid() {
+    // The single-scattering closed form of a homogeneous slab (g = 0.3),
+    // 2 mfp thick and 50 mfp thick (as good as semi-infinite), on the
+    // default grid against the paper's 8 x 8. No Monte Carlo: the tables'
+    // interpolation error alone, which is what a material's table has at
+    // directions between its nodes.
+    let n = srtf::transport::DEFAULT_DIRECTIONS;
+    assert_eq!(Settings::default().view_n, n);
+    assert_eq!(Settings::default().light_n, n);
+    // Odd: the centre sample is the pole.
+    let h = Hemisphere::new(n);
+    assert!((h.direction(h.count() / 2) - glam::DVec3::Z).length() < 1e-12);
+    for d in [2.0, 50.0] {
+        let f = |wv: glam::DVec3, wl: glam::DVec3| single_scattering(wl, wv, 1.0, 0.9, 0.3, d);
+        let def = grid_interpolation_error(n, &f);
+        let paper = grid_interpolation_error(8, &f);
+        eprintln!(
+            "{d} mfp: {n}x{n} rel RMS {:.4}, worst {:.4}, normal incidence {:.2e}, 80 degrees {:.4}; 8x8 {:.4}, {:.4}, {:.4}, {:.4}",
+            def[0], def[1], def[2], def[3], paper[0], paper[1], paper[2], paper[3]
+        );
+        // Normal incidence is a node: exact up to rounding. On 8 x 8 it is
+        // read from the ring 18.8 degrees off (measured 6.5 % and 6.1 %).
+        assert!(def[2] < 1e-9, "{def:?}");
+        assert!(paper[2] > 0.05, "{paper:?}");
+        // Measured at 9 x 9: rel RMS 0.0330, worst 0.148, 80 degrees 0.097
+        // (both thicknesses alike); at 8 x 8: 0.0407, 0.200, 0.122. Bounds
+        // 5 % above the measured figures, and below 8 x 8's on each.
+        assert!(def[0] < 0.0347 && def[1] < 0.156 && def[3] < 0.102, "{def:?}");
+        assert!(def[0] < paper[0] && def[1] < paper[1] && def[3] < paper[3], "{def:?} against {paper:?}");
+    }
+}
+
 #[test]
 fn checkpointed_units_resume_to_the_same_result() {
     let vol = slab(3, 0.3, [2.0, 3.0, 4.0], [0.9; 3], 0.2);

@@ -26,8 +26,9 @@ pub struct Args {
     /// BENCHMARKS.md used 250,500,1000,2000).
     #[arg(long, value_delimiter = ',', default_value = "2000,4000,8000,16000")]
     pub budgets: Vec<u64>,
-    /// Light group sizes to compare, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "64")]
+    /// Light group sizes to compare, comma-separated (each at most the
+    /// number of light directions, to which a larger one is lowered).
+    #[arg(long, value_delimiter = ',', default_value = "81")]
     pub groups: Vec<usize>,
     /// The reference run has this many times the largest budget.
     #[arg(long, default_value_t = 16)]
@@ -36,7 +37,7 @@ pub struct Args {
     #[arg(long, default_value_t = 64)]
     pub texels: usize,
     /// View and light directions per side.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = srtf::transport::DEFAULT_DIRECTIONS)]
     pub directions: usize,
     /// Reuse the reference run saved in this material file if it exists
     /// (it must have the same resolution), else compute it and save it there.
@@ -102,6 +103,7 @@ pub fn run(a: Args) -> Result<()> {
         ..Settings::default()
     };
     let go = |photons: u64, group: usize, seed: u64, est: EstimatorArg| -> Result<(Tables, f64)> {
+        let group = group.min(base.light_n * base.light_n);
         let s = Settings { photons, light_group: group, seed, estimator: est.into(), ..base.clone() };
         let pre = Precompute::new(&vol, s)?;
         let start = Instant::now();

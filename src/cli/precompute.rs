@@ -45,20 +45,22 @@ pub struct Args {
     /// Texels per side of the tile.
     #[arg(long, default_value_t = 64)]
     pub texels: usize,
-    /// View directions per side of the hemisphere grid.
-    #[arg(long, default_value_t = 8)]
+    /// View directions per side of the hemisphere grid (odd: the pole,
+    /// normal incidence, is then a sample; the paper used 8).
+    #[arg(long, default_value_t = srtf::transport::DEFAULT_DIRECTIONS)]
     pub views: usize,
-    /// Light directions per side of the hemisphere grid.
-    #[arg(long, default_value_t = 8)]
+    /// Light directions per side of the hemisphere grid (as --views).
+    #[arg(long, default_value_t = srtf::transport::DEFAULT_DIRECTIONS)]
     pub lights: usize,
     /// Photons per light direction (and for the core pass). Default: 16000
     /// for the gather estimator (just under 1 % relative noise at the
     /// paper's resolution), 4000 for the photon estimator.
     #[arg(long)]
     pub photons: Option<u64>,
-    /// Light directions per work unit sharing photons (multiple importance sampling).
-    #[arg(long, default_value_t = Settings::default().light_group)]
-    pub light_group: usize,
+    /// Light directions per work unit sharing photons (multiple importance
+    /// sampling). Default: all of them.
+    #[arg(long)]
+    pub light_group: Option<usize>,
     /// Independent batches per unit (for standard errors) of the photon
     /// estimator.
     #[arg(long, default_value_t = 16)]
@@ -185,7 +187,7 @@ pub fn run(a: Args) -> Result<()> {
         light_n: a.lights,
         photons: a.photons.unwrap_or_else(|| srtf::transport::default_photons(a.estimator.into())),
         batches: a.batches,
-        light_group: a.light_group,
+        light_group: a.light_group.unwrap_or(a.lights * a.lights),
         seed: a.seed,
         estimator: a.estimator.into(),
         gather: a.gather.settings()?,

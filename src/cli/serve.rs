@@ -78,20 +78,20 @@ pub struct Args {
 const DEMO_MARKER: &str = "demo-seeded";
 
 /// The demo's transport budgets, both by the default (gather) estimator
-/// with shared photons: a quick preview (32 x 32 texels, 6 x 6 directions,
-/// 8000 photons per light: about 13 s alone on two cores, 1.6 % relative
-/// noise, so a translucent object shows within a minute of the first start
-/// on loaded cores), then the paper's resolution at the precompute's
-/// defaults (64 x 64 texels, 8 x 8 directions, 16 000 photons per light:
-/// about 38 s, 0.97 % noise; BENCHMARKS.md).
+/// with shared photons: a quick preview (32 x 32 texels, 7 x 7 directions,
+/// odd so that normal incidence is a sample, 8000 photons per light, so a
+/// translucent object shows within a minute of the first start on loaded
+/// cores), then the precompute's defaults (64 x 64 texels, 9 x 9
+/// directions, 16 000 photons per light: about 37 s on two cores, 1.0 %
+/// noise).
 fn demo_budgets() -> [(&'static str, srtf::transport::Settings); 2] {
     let d = srtf::transport::Settings::default();
     let quick = srtf::transport::Settings {
         texels: [32, 32],
-        view_n: 6,
-        light_n: 6,
+        view_n: 7,
+        light_n: 7,
         photons: 8000,
-        light_group: 36,
+        light_group: 49,
         ..d.clone()
     };
     [("quick preview", quick), ("demo", d)]

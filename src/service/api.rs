@@ -589,6 +589,10 @@ async fn post_material(State(s): State<S>, headers: HeaderMap, b: Result<Bytes, 
         if m.get("settings").and_then(|o| o.get("photons")).is_none() {
             t.photons = crate::transport::default_photons(t.estimator);
         }
+        // The default light group is all the lights, whatever `light_n`.
+        if m.get("settings").and_then(|o| o.get("light_group")).is_none() {
+            t.light_group = t.light_n * t.light_n;
+        }
         check_material_settings(&s, &t)?;
         let name = str_field(&m, "name")?.map_or_else(|| format!("material of {}", vrec.name), str::to_string);
         submitted(&s, s.jobs.submit(JobSpec::Material { volume: vrec.id, settings: t }, &name))

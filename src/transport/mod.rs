@@ -78,9 +78,11 @@ pub const MAX_ACCUMULATOR: usize = 1 << 30;
 pub struct Settings {
     /// Texels along x and y over one tile (the paper: 64 x 64).
     pub texels: [usize; 2],
-    /// View directions: an `n x n` hemisphere grid (the paper: 8 x 8).
+    /// View directions: an `n x n` hemisphere grid (the paper: 8 x 8; the
+    /// default 9 x 9, so that the pole, normal incidence, is a sample:
+    /// [`DEFAULT_DIRECTIONS`]).
     pub view_n: usize,
-    /// Light directions: an `n x n` hemisphere grid (the paper: 8 x 8).
+    /// Light directions: an `n x n` hemisphere grid (as `view_n`).
     pub light_n: usize,
     /// Photons per light direction. A group of `light_group` lights traces
     /// `photons * light_group` photons, each of which contributes to every
@@ -88,7 +90,7 @@ pub struct Settings {
     /// on the estimator ([`default_photons`]).
     pub photons: u64,
     /// Light directions per work unit, sharing photons by multiple importance
-    /// sampling (1: every light on its own).
+    /// sampling (1: every light on its own; the default: all of them).
     #[serde(default = "default_group")]
     pub light_group: usize,
     /// Independent batches per unit, for standard errors (at least 2).
@@ -125,8 +127,9 @@ pub enum Estimator {
 }
 
 /// The default photons per light of each estimator: the gather estimator's
-/// reaches 1 % relative noise on the jade preset at the paper's resolution
-/// (0.97 %, about 38 s on two cores); the photon estimator's is a few
+/// reaches 1 % relative noise on the jade preset at 64 x 64 texels (1.02 %
+/// and 37 s on two cores at the default 9 x 9 directions, 0.97 % and 25 s at
+/// the paper's 8 x 8); the photon estimator's is a few
 /// minutes' work there (about 20 % noise), since it needs some 1e6 photons
 /// per light for 1 %.
 pub fn default_photons(estimator: Estimator) -> u64 {
@@ -140,18 +143,37 @@ fn legacy_estimator() -> Estimator {
     Estimator::Photon
 }
 
+/// The light group of files written before the field existed.
 fn default_group() -> usize {
     64
 }
+
+/// Directions per side of the default view and light grids. Odd, so that
+/// the grid's centre sample is the pole: normal incidence is read from a
+/// node instead of being interpolated from the ring around it, which on the
+/// paper's 8 x 8 grid sits 18.8 degrees off. Measured
+/// (`tests/transport_oracles.rs`, `interpolation_error_of_the_default_grid`,
+/// on a slab's single-scattering closed form, over view and light
+/// directions off the nodes down to `mu = 0.1`): 9 x 9 against 8 x 8, rel RMS
+/// 3.3 % against 4.2 %, worst 15 % against 20 %, normal incidence exact
+/// against 6.5 %, 80 degrees 9.7 % against 12 %; for 1.6 times the table
+/// and its disk and 1.45 times the precompute's time (jade preset, 36.7 s
+/// against 25.3 s on two cores). Interpolation error falls as `n^-2` and
+/// the table grows as `n^4` whichever `n` is chosen, so per byte the grids
+/// are alike; the odd one adds the pole. (An added pole sample on the 8 x 8
+/// grid, prototyped on the same closed form, was exact at the pole for 1.03
+/// times the table but kept 8 x 8's error elsewhere, and breaks the square
+/// view blocks the compressed material is laid out in.)
+pub const DEFAULT_DIRECTIONS: usize = 9;
 
 impl Default for Settings {
     fn default() -> Settings {
         Settings {
             texels: [64, 64],
-            view_n: 8,
-            light_n: 8,
+            view_n: DEFAULT_DIRECTIONS,
+            light_n: DEFAULT_DIRECTIONS,
             photons: default_photons(Estimator::Gather),
-            light_group: 64,
+            light_group: DEFAULT_DIRECTIONS * DEFAULT_DIRECTIONS,
             batches: 16,
             direct_samples: 3,
             seed: 1,

@@ -132,7 +132,7 @@ pub fn tiny_volume() -> Value {
 
 /// Material settings that finish in about a second on two cores.
 pub fn tiny_settings() -> Value {
-    json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 400, "batches": 4, "light_group": 16})
+    json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 400, "batches": 4})
 }
 
 /// A closed icosphere of `radius` mm, subdivided `levels` times, as OBJ text.
