@@ -35,6 +35,7 @@ pub mod image_io;
 pub mod mesh;
 pub mod object;
 pub mod phase;
+pub mod plot;
 pub mod reference;
 pub mod render;
 pub mod sampling;
