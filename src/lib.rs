@@ -24,6 +24,7 @@
 //! are those of `PHYSICS.md` in the design folder; where this crate chooses,
 //! the choice is written in the module that makes it.
 
+pub mod accuracy;
 pub mod asset;
 pub mod compress;
 pub mod core;

@@ -40,6 +40,8 @@ enum BenchCommand {
     Render(cli::bench_render::Args),
     /// The service's frame stream: frames/s, latency and memory for 1, 4, 16 clients.
     Serve(cli::bench_serve::Args),
+    /// The model end to end against the reference on a suite of volumes and view/light pairs.
+    Accuracy(cli::bench_accuracy::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -64,5 +66,6 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Object(a)) => cli::bench_object::run(a),
         Command::Bench(BenchCommand::Render(a)) => cli::bench_render::run(a),
         Command::Bench(BenchCommand::Serve(a)) => cli::bench_serve::run(a),
+        Command::Bench(BenchCommand::Accuracy(a)) => cli::bench_accuracy::run(a),
     }
 }

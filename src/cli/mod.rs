@@ -1,5 +1,6 @@
 //! Subcommands of the `srtf` binary.
 pub mod bench;
+pub mod bench_accuracy;
 pub mod bench_object;
 pub mod bench_render;
 pub mod bench_serve;

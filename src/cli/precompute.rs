@@ -231,14 +231,7 @@ pub fn run(a: Args) -> Result<()> {
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let id = tables.save(vol_id.as_deref(), &a.output)?;
-    let mean_rel_se = {
-        let (mut n, mut d) = (0.0f64, 0.0f64);
-        for (x, s) in tables.f_shell.iter().zip(&tables.f_shell_se) {
-            n += (*s as f64) * (*s as f64);
-            d += (*x as f64) * (*x as f64);
-        }
-        (n / d.max(1e-300)).sqrt()
-    };
+    let mean_rel_se = tables.f_shell_rel_rms_se();
     tracing::info!(seconds = secs, events = tables.events, f_shell_rel_rms_se = mean_rel_se, id = %id, "wrote {}", a.output.display());
     println!(
         "wrote {} (id {}), {:.1} s, {} scattering events, f_shell relative RMS standard error {:.4}",

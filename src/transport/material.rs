@@ -90,6 +90,17 @@ impl Tables {
         self.settings.texels[0] * self.settings.texels[1]
     }
 
+    /// The relative RMS standard error of `f_shell` over every tabulated
+    /// value, `sqrt(sum se^2 / sum f^2)`: the material's reported noise.
+    pub fn f_shell_rel_rms_se(&self) -> f64 {
+        let (mut n, mut d) = (0.0f64, 0.0f64);
+        for (x, s) in self.f_shell.iter().zip(&self.f_shell_se) {
+            n += (*s as f64) * (*s as f64);
+            d += (*x as f64) * (*x as f64);
+        }
+        (n / d.max(1e-300)).sqrt()
+    }
+
     /// Index of `f_shell[l][v][t][c]`.
     #[inline]
     pub fn shell_index(&self, l: usize, v: usize, t: usize, c: usize) -> usize {
