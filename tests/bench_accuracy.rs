@@ -42,13 +42,15 @@ fn bound(case: &str) -> (f64, &'static str) {
         "skin1-shell" => (0.132, "regression: measured 11.2 % (the core kernel at 0/80)"),
         "no-shell" => (0.562, "regression: measured 54.2 % (the dipole alone at 60/70)"),
         "dense-layers" => (0.185, "regression: measured 16.5 % (gather bias, issue 23 item 3)"),
-        "mesostructure" => (0.106, "regression: measured 8.6 %"),
-        // The material's own noise is 7 % here at 2000 photons.
-        "forward-g0.9" => (0.60, "regression: measured 50.5 % (the moment gather under g 0.9)"),
+        "mesostructure" => (0.109, "regression: measured 8.9 %"),
+        // The material's own noise is 7 % here at 2000 photons; without
+        // delta-M scaling the gather's band truncation gave 50.5 %.
+        "forward-g0.9" => (0.283, "regression: measured 26.3 % (the moment gather under g 0.9, grazing pairs)"),
         "chromatic" => (0.222, "regression: measured 20.2 %"),
         "thin-shell" => (0.26, "regression: measured 24.0 % (the core kernel under 0.1 mm)"),
-        "jade" => (0.111, "regression: measured 9.1 %"),
-        "skin" => (0.921, "regression: measured 90.1 % (g 0.8 at grazing light)"),
+        "jade" => (0.114, "regression: measured 9.4 %"),
+        // Without delta-M scaling: 90.1 %.
+        "skin" => (0.213, "regression: measured 19.3 % (g 0.8: the truncation delta-M leaves, grazing pairs)"),
         other => panic!("no bound for case {other}: add one with its reason"),
     }
 }

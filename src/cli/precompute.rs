@@ -121,6 +121,10 @@ pub struct GatherArgs {
     /// sharing a light group's photons over all its lights.
     #[arg(long)]
     pub per_light_photons: bool,
+    /// Gather estimator: truncate the phase function at the tallied bands
+    /// instead of the delta-M scaling of its forward peak.
+    #[arg(long)]
+    pub no_delta_m: bool,
 }
 
 impl GatherArgs {
@@ -139,6 +143,7 @@ impl GatherArgs {
             chord_steps: self.chord_steps,
             batches: self.gather_batches,
             shared: !self.per_light_photons,
+            delta_m: !self.no_delta_m,
         })
     }
 }

@@ -41,9 +41,19 @@
 //!   Henyey-Greenstein factors `g^l`, PHYSICS.md), with `sigma_s` and `g` of
 //!   the voxel itself (the cell averages radiance, which is smooth, not the
 //!   medium), and is gathered along the same view rays with the exact
-//!   transmittance. Band truncation errs by about `g^bands` of the
-//!   scattered source; the cell average errs by the radiance's curvature
-//!   over a cell; both shrink with their parameter. The default cells are
+//!   transmittance. Band truncation would drop the moments `g^l` for
+//!   `l >= bands`, which under forward scattering is most of the source
+//!   (g 0.8: `g^3 = 0.51`), so by default (`delta_m`) the phase function's
+//!   forward peak is delta-M scaled (Wiscombe 1977): a fraction
+//!   `f = g^bands` of each voxel's scattering is taken as a forward delta,
+//!   the gathered factors become `g^l - f`, and view rays see the
+//!   extinction `sigma_t - f sigma_s` (light the delta scatters along the
+//!   ray carries on). That is exact for the RTE with the true radiance
+//!   field, which the photons tally; what remains of the truncation is
+//!   `g^l - f` for `l > bands`. On the skin preset (g 0.8) it takes the
+//!   worst tile-mean error of `srtf bench accuracy` from 90 % to 20 %, and
+//!   on marble at g 0.9 from 50 % to 24 %. The cell average errs by the
+//!   radiance's curvature over a cell; it shrinks with the cell. The default cells are
 //!   2 x 2 voxels wide and one tall: the radiance falls steeply with depth
 //!   below the surface, and cells two voxels tall had `f_core` about 2.8 %
 //!   too bright on average on the jade preset (0.75 % with one voxel).
@@ -122,6 +132,48 @@ pub struct GatherSettings {
     /// importance sampling on the first collision), rather than traced per
     /// light.
     pub shared: bool,
+    /// The delta-M scaling of the gathered multiple scattering (Wiscombe
+    /// 1977): the phase function's forward peak beyond the tallied bands,
+    /// a fraction `f = g^bands` (for `g > 0`), is taken as a forward delta,
+    /// so the gather uses the moments' factors `g^l - f` and view rays see
+    /// the extinction `sigma_t - f sigma_s` (the deterministic single
+    /// scattering and the core's unscattered term with it: light that the
+    /// delta scatters along the view ray carries on). Without it, band
+    /// truncation drops `g^l` for `l >= bands`, which under strong forward
+    /// scattering (g 0.8: `g^3 = 0.51`) is most of the second order. Absent
+    /// in files written before it existed, which did without; not applied
+    /// to runs limited to `max_order` ([`delta_m_on`]).
+    #[serde(default)]
+    pub delta_m: bool,
+}
+
+/// Whether a run delta-M scales ([`GatherSettings::delta_m`]): asked for,
+/// and every scattering order counted. A run limited to `max_order` counts
+/// true scattering events, and delta-M would fold the forward peak's
+/// events into the ones it keeps (its single scattering is the true single
+/// scattering plus forward-peak chains of any order).
+pub fn delta_m_on(s: &super::Settings) -> bool {
+    s.gather.delta_m && s.max_order == 0
+}
+
+/// The delta-M forward fraction of a voxel with asymmetry `g` gathered at
+/// `bands` bands: `g^bands` for forward scattering, else 0.
+pub fn delta_m_fraction(g: f32, bands: usize, on: bool) -> f32 {
+    if on && g > 0.0 { g.powi(bands as i32) } else { 0.0 }
+}
+
+/// `vol` with each voxel's extinction reduced by its delta-M forward
+/// fraction of the scattering, `sigma_t - f sigma_s` (the transmittance
+/// a view ray sees under delta-M).
+pub fn delta_m_scaled(vol: &BaseVolume, bands: usize) -> BaseVolume {
+    let mut out = vol.clone();
+    for ((st, al), &g) in out.sigma_t.iter_mut().zip(&vol.albedo).zip(&vol.g) {
+        let f = delta_m_fraction(g, bands, true);
+        for c in 0..3 {
+            st[c] -= f * st[c] * al[c];
+        }
+    }
+    out
 }
 
 fn one() -> usize {
@@ -139,6 +191,7 @@ impl Default for GatherSettings {
             chord_steps: 1,
             batches: 4,
             shared: true,
+            delta_m: true,
         }
     }
 }
@@ -581,6 +634,8 @@ struct ViewRays<'a> {
     lanes: usize,
     batches: usize,
     bands: usize,
+    /// Delta-M scaling ([`GatherSettings::delta_m`]).
+    delta_m: bool,
 }
 
 /// One row of texels of a view's gather: per texel and lane the value and
@@ -589,8 +644,26 @@ struct ViewRays<'a> {
 /// build has SSE2 only).
 #[multiversion(targets("x86_64+avx2+fma"))]
 fn gather_row(r: &ViewRays, row: usize) -> (Vec<f32>, Vec<f32>) {
-    let ViewRays { vol, cells, sband, depth, cos_l, wv, tx, cw, ch, top, nsx, nsy, steps, gn, lanes, batches, bands } =
-        *r;
+    let ViewRays {
+        vol,
+        cells,
+        sband,
+        depth,
+        cos_l,
+        wv,
+        tx,
+        cw,
+        ch,
+        top,
+        nsx,
+        nsy,
+        steps,
+        gn,
+        lanes,
+        batches,
+        bands,
+        delta_m,
+    } = *r;
     let mut val = vec![0.0f32; tx * lanes];
     let mut se = vec![0.0f32; tx * lanes];
     let mut ss = vec![0.0f32; lanes];
@@ -622,22 +695,26 @@ fn gather_row(r: &ViewRays, row: usize) -> (Vec<f32>, Vec<f32>) {
                     let len = t1 - t0;
                     let alb = vol.albedo[idx];
                     let g = vol.g[idx];
+                    let fd = delta_m_fraction(g, bands, delta_m);
                     let mut esig = [0.0f64; 3];
                     let mut wms = [0.0f32; 3];
                     let mut sig_s = [0.0f32; 3];
+                    // The view ray's extinction (delta-M scaled).
+                    let mut stv = [0.0f32; 3];
                     for c in 0..3 {
-                        let sc = st[c] as f64;
+                        sig_s[c] = st[c] * alb[c];
+                        stv[c] = st[c] - fd * sig_s[c];
+                        let sc = stv[c] as f64;
                         esig[c] = (-sc * len).exp();
                         // Integral of T_v over the segment.
                         let int = if sc * len > 1e-6 { tv[c] * (1.0 - esig[c]) / sc } else { tv[c] * len };
-                        sig_s[c] = st[c] * alb[c];
                         wms[c] = (int * sig_s[c] as f64) as f32;
                     }
                     // Scattered source from the tallied moments: the
                     // weight of each (band, channel) of this cell, summed
                     // over the texel's segments in it and applied once.
                     let q = cells.of_voxel[idx];
-                    let gpow = [1.0f32, g, g * g, g * g * g];
+                    let gpow = [1.0 - fd, g - fd, g * g - fd, g * g * g - fd];
                     let e = match weights.iter().rposition(|(c, _)| *c == q) {
                         Some(e) => e,
                         None => {
@@ -673,7 +750,7 @@ fn gather_row(r: &ViewRays, row: usize) -> (Vec<f32>, Vec<f32>) {
                         for c in 0..3 {
                             let f = sig_s[c] * tv[c] as f32 * lenf;
                             let es = esig[c] as f32;
-                            let sl = st[c] * lenf;
+                            let sl = stv[c] * lenf;
                             let r = c * gn..(c + 1) * gn;
                             // Equal lengths up front, so the loop has no
                             // bounds checks and vectorises.
@@ -1306,6 +1383,7 @@ impl Precompute<'_> {
             lanes,
             batches,
             bands,
+            delta_m: delta_m_on(&self.settings),
         };
         let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..ty).into_par_iter().map(|row| gather_row(&rays, row)).collect();
         tracing::trace!(band_s = t_band, rays_s = t_start.elapsed().as_secs_f64() - t_band, "gather view {v}");
@@ -1395,7 +1473,7 @@ impl Precompute<'_> {
         for (j, (l, shell, shell_se)) in
             range.zip(f_shell.into_iter().zip(f_shell_se)).map(|(l, (a, b))| (l, a, b)).enumerate()
         {
-            let (direct, direct_se) = self.direct(l as u64, lights[j], false);
+            let (direct, direct_se) = self.direct(self.vol, l as u64, lights[j], false);
             let (dm, ds) = Self::batch_mean(&down[j], batches);
             out.push(LightUnit {
                 light: l,
@@ -1427,12 +1505,16 @@ impl Precompute<'_> {
         let mut f_core = Vec::with_capacity(nv * nt * 3);
         let mut f_core_se = Vec::with_capacity(nv * nt * 3);
         let mut sband = Vec::new();
+        // The unscattered light from below, seen through the view rays'
+        // (delta-M scaled) extinction.
+        let scaled = delta_m_on(&self.settings).then(|| delta_m_scaled(self.vol, self.settings.gather.bands));
+        let viewed = scaled.as_ref().unwrap_or(self.vol);
         for v in 0..nv {
             if cancel.load(Ordering::Relaxed) {
                 return Err(TransportError::Cancelled);
             }
             let (val, se) = self.gather_view(v, &cells, &moments, None, &[], 3, &mut sband);
-            let (direct, direct_se) = self.direct(unit, self.views.direction(v), true);
+            let (direct, direct_se) = self.direct(viewed, unit, self.views.direction(v), true);
             for t in 0..nt * 3 {
                 f_core.push((val[t] as f64 + direct[t]) as f32);
                 f_core_se.push(((se[t] as f64).powi(2) + direct_se[t].powi(2)).sqrt() as f32);
@@ -1467,6 +1549,34 @@ mod tests {
         // what any f32 exp can do from an f32 input: a few 1e-6 at t = 80.
         assert!(worst < 1e-5, "relative error {worst}");
         assert_eq!(exp_neg(0.0), 1.0);
+    }
+
+    /// Delta-M keeps what diffusion sees: the scaled medium (scattering
+    /// `(1 - f) sigma_s`, asymmetry `(g - f) / (1 - f)`, the moments the
+    /// gather uses) has the original reduced scattering `sigma_s (1 - g)`
+    /// and absorption, and a view ray's extinction drops by `f sigma_s`.
+    /// Back scattering and the switch turned off scale nothing.
+    #[test]
+    fn delta_m_keeps_the_reduced_scattering() {
+        use crate::volume::Voxel;
+        let mut vol =
+            BaseVolume::filled([2, 1, 1], 0.1, Voxel { sigma_t: [10.0, 20.0, 40.0], albedo: [0.9, 0.99, 0.5], g: 0.8 });
+        vol.g[1] = -0.3;
+        let scaled = delta_m_scaled(&vol, 3);
+        let f = delta_m_fraction(0.8, 3, true);
+        assert!((f - 0.512).abs() < 1e-6, "{f}");
+        for c in 0..3 {
+            let (st, a) = (vol.sigma_t[0][c] as f64, vol.albedo[0][c] as f64);
+            let ss = st * a;
+            let (ss_m, g_m) = ((1.0 - f as f64) * ss, (0.8 - f as f64) / (1.0 - f as f64));
+            assert!((ss_m * (1.0 - g_m) - ss * (1.0 - 0.8)).abs() < 1e-5 * ss, "reduced scattering, channel {c}");
+            let st_m = scaled.sigma_t[0][c] as f64;
+            assert!((st_m - (st - f as f64 * ss)).abs() < 1e-4 * st, "extinction, channel {c}: {st_m}");
+            assert!((st_m - ss_m - st * (1.0 - a)).abs() < 1e-4 * st, "absorption, channel {c}");
+            assert_eq!(scaled.sigma_t[1][c], vol.sigma_t[1][c], "g < 0 is not scaled");
+        }
+        assert_eq!(delta_m_fraction(0.8, 3, false), 0.0);
+        assert_eq!(delta_m_fraction(-0.3, 3, true), 0.0);
     }
 }
 

@@ -493,7 +493,7 @@ impl<'a> Precompute<'a> {
         };
         let mut out = Vec::with_capacity(gn);
         for (j, l) in range.enumerate() {
-            let (direct, direct_se) = self.direct(l as u64, lights[j], false);
+            let (direct, direct_se) = self.direct(self.vol, l as u64, lights[j], false);
             let d = &dm[j * per_down..(j + 1) * per_down];
             let dse = &ds[j * per_down..(j + 1) * per_down];
             out.push(LightUnit {
@@ -537,7 +537,7 @@ impl<'a> Precompute<'a> {
         let mut f_core = Vec::with_capacity(rm.len());
         let mut f_core_se = Vec::with_capacity(rm.len());
         for v in 0..self.views.count() {
-            let (direct, direct_se) = self.direct(unit, self.views.direction(v), true);
+            let (direct, direct_se) = self.direct(self.vol, unit, self.views.direction(v), true);
             for t in 0..nt * 3 {
                 let i = v * nt * 3 + t;
                 f_core.push((rm[i] + direct[t]) as f32);
@@ -559,8 +559,9 @@ impl<'a> Precompute<'a> {
     /// transmittance from the reference plane down to the bottom plane along
     /// `-w_v`, averaged over each texel's footprint on the reference plane.
     /// Stratified jittered points; the standard error treats them as
-    /// independent (conservative).
-    fn direct(&self, unit: u64, w: DVec3, view: bool) -> (Vec<f64>, Vec<f64>) {
+    /// independent (conservative). Through `vol`: the precompute's volume,
+    /// or for the gather's view rays its delta-M scaled copy.
+    fn direct(&self, vol: &BaseVolume, unit: u64, w: DVec3, view: bool) -> (Vec<f64>, Vec<f64>) {
         let s = &self.settings;
         let [tx, ty] = s.texels;
         let k = s.direct_samples;
@@ -578,9 +579,9 @@ impl<'a> Precompute<'a> {
                         let x = (i as f64 + (a as f64 + rng.next()) / k as f64) * cw;
                         let y = (j as f64 + (b as f64 + rng.next()) / k as f64) * ch;
                         let (tr, _) = if view {
-                            march::transmittance_to_exit(self.vol, DVec3::new(x, y, top), -w)
+                            march::transmittance_to_exit(vol, DVec3::new(x, y, top), -w)
                         } else {
-                            march::transmittance_to_exit(self.vol, DVec3::new(x, y, 0.0), w)
+                            march::transmittance_to_exit(vol, DVec3::new(x, y, 0.0), w)
                         };
                         let f = if view { 1.0 } else { w.z };
                         for c in 0..3 {
