@@ -37,6 +37,9 @@ pub struct Args {
     /// rest of the model's error.
     #[arg(long, value_enum, default_value = "gather")]
     pub estimator: super::bench::EstimatorArg,
+    /// Settings of the gather estimator.
+    #[command(flatten)]
+    pub gather: super::precompute::GatherArgs,
     /// Samples per pixel of the reference (at the default 64 x 64 pixels
     /// a tile mean's standard error is about 0.15 %, 0.3 % at grazing
     /// light).
@@ -94,6 +97,7 @@ pub fn run(a: Args) -> Result<()> {
         light_group: a.directions * a.directions,
         photons: a.photons.unwrap_or_else(|| default_photons(a.estimator.into())),
         estimator: a.estimator.into(),
+        gather: a.gather.settings()?,
         ..Settings::default()
     };
     settings.validate()?;
