@@ -16,7 +16,8 @@
 //!   closing note gives the measured figures and their causes.
 
 use srtf::accuracy::{
-    GpuFrames, PAIRS, Row, SPHERE_LIGHTS, compare, material, model_with, references, sphere, suite, summary,
+    GpuFrames, PAIRS, Row, SPHERE_EMPTY_CASE, SPHERE_LIGHTS, compare, material, model_with, references, sphere, suite,
+    summary,
 };
 use srtf::gpu::{Gpu, GpuOptions};
 use srtf::transport::Settings;
@@ -55,16 +56,29 @@ fn bound(case: &str) -> (f64, &'static str) {
     }
 }
 
-/// The worst |mean error| allowed on the sphere, by light angle from the
-/// camera.
-fn sphere_bound(deg: f64) -> (f64, &'static str) {
-    match deg {
+/// The largest |mean error| allowed on the sphere per channel, by case and
+/// light angle from the camera. Every bound but the front-lit tolerance is
+/// a regression bound (measured + 2 points): back light is the open part of
+/// issue 23 item 1, and the empty shell ([`SPHERE_EMPTY_CASE`]) separates
+/// its two causes.
+fn sphere_bound(case: &str, deg: f64) -> ([f64; 3], &'static str) {
+    match (case == SPHERE_EMPTY_CASE, deg) {
         // Front light: the shell is locally flat over a 10 mm radius and the
         // core kernel is the dipole's near field; 5 % is 10 reference SE.
-        30.0 => (0.05, "tolerance: front light, measured 2.4 %"),
-        120.0 => (0.38, "regression: measured 35.8 % (the core's back light, issue 23 item 1)"),
-        150.0 => (0.72, "regression: measured 69.7 % (the core's back light, issue 23 item 1)"),
-        other => panic!("no bound for the sphere at {other} degrees"),
+        (false, 30.0) => ([0.05; 3], "tolerance: front light, measured 2.4 %"),
+        (false, 90.0) => ([0.19; 3], "regression: measured 16.8 % (side light)"),
+        (false, 150.0) => ([0.72; 3], "regression: measured 69.7 % (back light: the flat shell and the core)"),
+        (false, 180.0) => ([0.54; 3], "regression: measured 51.5 % (back light)"),
+        // The empty shell: the core kernel alone with a Lambertian exit and
+        // no single scattering, so too dark everywhere.
+        (true, 30.0) => ([0.29; 3], "regression: measured 26.8 % (Lambertian exit, no single scattering)"),
+        (true, 90.0) => ([0.39; 3], "regression: measured 36.7 %"),
+        (true, 150.0) => ([0.44; 3], "regression: measured 42.0 % (the core kernel's back light)"),
+        // Straight behind, G and B are two orders below the front-lit
+        // signal, where the 4-band SH of L_c rings from the lit side (G
+        // +150 %, B +1900 %): only R measures the core there.
+        (true, 180.0) => ([0.47, f64::INFINITY, f64::INFINITY], "regression: R measured 44.0 % (G and B: SH ringing)"),
+        other => panic!("no bound for the sphere at {other:?}"),
     }
 }
 
@@ -95,23 +109,23 @@ fn reduced_suite_on_the_gpu_against_the_reference() {
         let run = model_with(&case, &tables, material_s, &PAIRS, &mut frames).unwrap();
         if case.name == "skin1-shell" {
             let (rows, cost) = sphere(&tables, &mut frames, TEXELS, SPP, 7).unwrap();
-            assert_eq!(rows.len(), SPHERE_LIGHTS.len());
+            assert_eq!(rows.len(), 2 * SPHERE_LIGHTS.len());
             assert!(cost.pixels > 100, "{cost:?}");
-            for (r, deg) in rows.iter().zip(SPHERE_LIGHTS) {
-                let (limit, why) = sphere_bound(deg);
-                let worst = (0..3).map(|c| r.error(c).abs()).fold(0.0, f64::max);
-                eprintln!(
-                    "sphere lit at {deg} deg: mean errors {:?} (bound {:.0} %, {why})",
-                    [0, 1, 2].map(|c| r.error(c)),
-                    100.0 * limit
-                );
+            for (r, deg) in rows.iter().zip(SPHERE_LIGHTS.iter().flat_map(|d| [*d, *d])) {
+                assert_eq!(r.pair.light_deg, deg);
+                let (limit, why) = sphere_bound(&r.case, deg);
+                let errors = [0, 1, 2].map(|c| r.error(c));
+                eprintln!("{} lit at {deg} deg: mean errors {errors:?} (bound {limit:?}, {why})", r.case);
                 assert!(r.reference.iter().chain(&r.model).all(|&m| m > 0.0), "{r:?}");
-                if worst > limit {
-                    failures.push(format!(
-                        "sphere at {deg} deg: mean error {:.1} % > {:.0} % ({why})",
-                        100.0 * worst,
-                        100.0 * limit
-                    ));
+                for c in 0..3 {
+                    if errors[c].abs() > limit[c] {
+                        failures.push(format!(
+                            "{} at {deg} deg, channel {c}: mean error {:.1} % > {:.0} % ({why})",
+                            r.case,
+                            100.0 * errors[c],
+                            100.0 * limit[c]
+                        ));
+                    }
                 }
             }
         }

@@ -463,14 +463,49 @@ pub const SPHERE_CASE: &str = "sphere-skin1";
 /// The sphere's radius, mm.
 pub const SPHERE_RADIUS_MM: f64 = 10.0;
 /// The sphere's light directions, degrees from the camera (in its rows,
-/// the pair `0/deg`): lit from the side of the camera, and from behind.
-pub const SPHERE_LIGHTS: [f64; 3] = [30.0, 120.0, 150.0];
+/// the pair `0/deg`): lit from the side of the camera, from the side, and
+/// from behind.
+pub const SPHERE_LIGHTS: [f64; 4] = [30.0, 90.0, 150.0, 180.0];
+/// The same sphere with an empty shell ([`empty_shell`]): the core kernel
+/// alone, against the same reference images.
+pub const SPHERE_EMPTY_CASE: &str = "sphere-skin1-empty-shell";
+
+/// Tables of an empty shell on the grid of `like`: all light enters
+/// unscattered (`f_irra = mu_l`, all of it direct), nothing is reflected
+/// or returned (`f_shell = f_back = 0`), the core's radiance passes
+/// unchanged (`f_core = 1`), at depth 0. Over a core of the object's own
+/// medium the model is then the core kernel alone with a Lambertian exit,
+/// which separates the core's error from the tables'. The exit is its one
+/// error of its own: a diffusing half-space is darker towards grazing
+/// view (Chandrasekhar's law: at normal view about 1.3 times `flux / pi`
+/// under conservative isotropic scattering), which the shell's `f_core`
+/// resolves and the empty shell does not.
+pub fn empty_shell(like: &Tables) -> Tables {
+    let mut t = like.clone();
+    let per_light = t.texels() * 3;
+    let lights = crate::hemisphere::Hemisphere::new(t.settings.light_n);
+    for l in 0..lights.count() {
+        let mu = lights.direction(l).z as f32;
+        t.f_irra[l * per_light..(l + 1) * per_light].fill(mu);
+    }
+    t.f_irra_direct = Some(t.f_irra.clone());
+    t.f_shell.fill(0.0);
+    t.f_core.fill(1.0);
+    t.f_back.fill(0.0);
+    for se in [&mut t.f_shell_se, &mut t.f_core_se, &mut t.f_irra_se, &mut t.f_back_se] {
+        se.fill(0.0);
+    }
+    t.shell_depth_mm = Some(0.0);
+    t
+}
 
 /// What the curved case cost, s.
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct SphereRun {
     /// Object precompute (the default core kernel).
     pub object_s: f64,
+    /// The same under the empty shell.
+    pub empty_object_s: f64,
     /// Compression.
     pub compress_s: f64,
     /// All frames.
@@ -484,8 +519,9 @@ pub struct SphereRun {
 /// The curved case: the material `tables` of a homogeneous skin1 shell on
 /// a sphere over a skin1 core, at the defaults of `srtf object`, seen along
 /// +z orthographically at `px x px` pixels, against the mesh reference at
-/// `spp`, lit at each of [`SPHERE_LIGHTS`]. Compared over the pixels the
-/// reference sees fully covered.
+/// `spp`, lit at each of [`SPHERE_LIGHTS`]; and the same under the empty
+/// shell ([`SPHERE_EMPTY_CASE`]). Compared over the pixels the reference
+/// sees fully covered. Rows by light, the material's first.
 pub fn sphere(
     tables: &Tables,
     frames: &mut dyn Frames,
@@ -502,9 +538,18 @@ pub fn sphere(
         ObjectAsset::precompute(mesh, tables, SPHERE_CASE, &medium, &ObjectSettings::default(), &|_| {}, &cancel)
             .map_err(|e| err("object")(&e))?;
     let mut run = SphereRun { object_s: t1.elapsed().as_secs_f64(), ..SphereRun::default() };
+    let empty = empty_shell(tables);
+    let t1 = Instant::now();
+    let (mesh, _) = builtin::uv_sphere(SPHERE_RADIUS_MM as f32, 48, 96).map_err(|e| err("object")(&e))?;
+    let empty_object =
+        ObjectAsset::precompute(mesh, &empty, SPHERE_EMPTY_CASE, &medium, &ObjectSettings::default(), &|_| {}, &cancel)
+            .map_err(|e| err("object")(&e))?;
+    run.empty_object_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let material = compress(tables, Some(SPHERE_CASE), &Options::default()).map_err(|e| err("compression")(&e))?;
     run.compress_s = t2.elapsed().as_secs_f64();
+    let empty_material =
+        compress(&empty, Some(SPHERE_EMPTY_CASE), &Options::default()).map_err(|e| err("compression")(&e))?;
     let camera = MeshCamera::Orthographic {
         centre: DVec3::ZERO,
         towards_camera: DVec3::Z,
@@ -523,8 +568,9 @@ pub fn sphere(
     let t3 = Instant::now();
     let images = frames.render(&object, &material, &params).map_err(|e| err("frame")(&e))?;
     run.frames_s = t3.elapsed().as_secs_f64();
+    let empty_images = frames.render(&empty_object, &empty_material, &params).map_err(|e| err("frame")(&e))?;
     let mut rows = Vec::new();
-    for ((deg, light), frame) in SPHERE_LIGHTS.iter().zip(&lights).zip(&images) {
+    for (((deg, light), frame), empty_frame) in SPHERE_LIGHTS.iter().zip(&lights).zip(&images).zip(&empty_images) {
         let t = Instant::now();
         let reference = crate::reference::mesh::MeshReference::from_mesh(&object.mesh, &medium, &[*light], None)
             .map_err(|e| err("reference")(&e))?;
@@ -537,6 +583,7 @@ pub fn sphere(
         run.pixels = covered.len();
         let pair = Pair { view_deg: 0.0, light_deg: *deg };
         rows.push(row(SPHERE_CASE, pair, frame, &out.mean, &out.stderr, &covered, seconds));
+        rows.push(row(SPHERE_EMPTY_CASE, pair, empty_frame, &out.mean, &out.stderr, &covered, seconds));
     }
     Ok((rows, run))
 }

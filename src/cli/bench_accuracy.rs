@@ -6,8 +6,8 @@
 use anyhow::{Context, Result, bail};
 use srtf::accuracy::report::{SweepPoint, cases_table, error_chart, rows_table, sweep_chart, sweep_table};
 use srtf::accuracy::{
-    CpuFrames, Frames, GpuFrames, PAIRS, Row, SPHERE_CASE, SPHERE_RADIUS_MM, compare, material, model, model_with,
-    references, sphere, suite, summary,
+    CpuFrames, Frames, GpuFrames, PAIRS, Row, SPHERE_CASE, SPHERE_EMPTY_CASE, SPHERE_RADIUS_MM, compare, material,
+    model, model_with, references, sphere, suite, summary,
 };
 use srtf::transport::{DEFAULT_DIRECTIONS, Settings, default_photons};
 use std::fmt::Write;
@@ -114,13 +114,15 @@ pub fn run(a: Args) -> Result<()> {
         if case.name == "skin1-shell" && !a.no_mesh {
             eprintln!("{SPHERE_CASE}: object, frames and mesh reference at {} spp", a.spp);
             let (r, s) = sphere(&tables, frames.as_mut(), a.texels, a.spp, 7)?;
-            let (rms, worst) = summary(&r);
-            eprintln!(
-                "{SPHERE_CASE}: mean error RMS {:.2} %, worst {:.2} %; object {:.1} s",
-                100.0 * rms,
-                100.0 * worst,
-                s.object_s
-            );
+            for (name, object_s) in [(SPHERE_CASE, s.object_s), (SPHERE_EMPTY_CASE, s.empty_object_s)] {
+                let mine: Vec<Row> = r.iter().filter(|x| x.case == name).cloned().collect();
+                let (rms, worst) = summary(&mine);
+                eprintln!(
+                    "{name}: mean error RMS {:.2} %, worst {:.2} %; object {object_s:.1} s",
+                    100.0 * rms,
+                    100.0 * worst
+                );
+            }
             curved = Some((r, s));
         }
         drop(tables);
@@ -178,7 +180,7 @@ pub fn run(a: Args) -> Result<()> {
     // The report.
     let mut names: Vec<&str> = cases.iter().map(|c| c.name).collect();
     if let Some((r, _)) = &curved {
-        names.push(SPHERE_CASE);
+        names.extend([SPHERE_CASE, SPHERE_EMPTY_CASE]);
         rows.extend(r.iter().cloned());
     }
     std::fs::write(a.out.join("errors.svg"), error_chart(&rows, &names, &PAIRS).svg()?)?;
@@ -227,13 +229,17 @@ pub fn run(a: Args) -> Result<()> {
             "## Curved: {SPHERE_CASE}\n\nThe skin1-shell material on a sphere of radius {} mm over a skin1 core \
              (one homogeneous medium, which `srtf reference`'s mesh tracer renders exactly), at the defaults of \
              `srtf object`, seen along +z at {} x {} pixels and lit 0/deg: deg degrees from the camera. Means \
-             over the {} pixels the object covers fully. Object {:.1} s, compression {:.1} s, frames {:.2} s, \
-             reference {:.1} s.\n\n{}",
+             over the {} pixels the object covers fully. `{SPHERE_EMPTY_CASE}` is the same sphere under an \
+             empty shell (`f_irra = mu_l`, `f_shell = f_back = 0`, `f_core = 1`, depth 0): the core kernel \
+             alone, with a Lambertian exit, against the same reference; where it is right and the shell's \
+             rows are not, the error is in the tables on a curved surface, not in the core. Object {:.1} s \
+             ({:.1} s under the empty shell), compression {:.1} s, frames {:.2} s, reference {:.1} s.\n\n{}",
             SPHERE_RADIUS_MM,
             a.texels,
             a.texels,
             s.pixels,
             s.object_s,
+            s.empty_object_s,
             s.compress_s,
             s.frames_s,
             s.reference_s,
