@@ -222,3 +222,40 @@ async fn busy_frames_are_retried_or_counted_dropped_once() {
     ws.close(None).await.ok();
     srv.stop().await;
 }
+
+/// A frame's image follows its header at once. The header is a small
+/// message and the image follows it straight away; with Nagle's algorithm
+/// on the server's socket the image waits for the client's delayed ACK of
+/// the header (about 40 ms on Linux loopback), so the server sets
+/// TCP_NODELAY on every accepted connection.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_image_follows_its_header_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |_| {}).await;
+    let (obj, _, _) = tiny_object(&srv, icosphere_obj(4.0, 2)).await;
+    let mut ws = connect(&srv).await;
+    let mut gaps = Vec::new();
+    // One request at a time, so each header goes out on an idle connection
+    // (the case where Nagle holds the next write back).
+    for seq in 1..=20u64 {
+        let req = json!({"seq": seq, "object": obj, "azimuth": seq as f64 * 7.0, "width": 64, "height": 64});
+        ws.send(Message::Text(req.to_string().into())).await.unwrap();
+        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an answer within 60 s");
+        let Some(Ok(Message::Text(t))) = m else { panic!("no header for {seq}") };
+        let h: Value = serde_json::from_str(&t).unwrap();
+        assert_eq!((h["type"].as_str(), h["seq"].as_u64()), (Some("frame"), Some(seq)), "{h}");
+        let t0 = std::time::Instant::now();
+        let m = tokio::time::timeout(Duration::from_secs(60), ws.next()).await.expect("an image within 60 s");
+        assert!(matches!(m, Some(Ok(Message::Binary(_)))), "an image after the header");
+        gaps.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps[gaps.len() / 2];
+    eprintln!("header to image, ms: median {median:.2}, all {gaps:.2?}");
+    // Nagle against delayed ACKs holds the image for the ACK timer (40 ms
+    // at the least on Linux); without it the image is already on its way
+    // when the header is read. 15 ms leaves room for a busy machine.
+    assert!(median < 15.0, "the image waits {median:.1} ms after its header (median of 20)");
+    ws.close(None).await.ok();
+    srv.stop().await;
+}
