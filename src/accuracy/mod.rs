@@ -474,12 +474,14 @@ pub const SPHERE_EMPTY_CASE: &str = "sphere-skin1-empty-shell";
 /// unscattered (`f_irra = mu_l`, all of it direct), nothing is reflected
 /// or returned (`f_shell = f_back = 0`), the core's radiance passes
 /// unchanged (`f_core = 1`), at depth 0. Over a core of the object's own
-/// medium the model is then the core kernel alone with a Lambertian exit,
-/// which separates the core's error from the tables'. The exit is its one
-/// error of its own: a diffusing half-space is darker towards grazing
-/// view (Chandrasekhar's law: at normal view about 1.3 times `flux / pi`
-/// under conservative isotropic scattering), which the shell's `f_core`
-/// resolves and the empty shell does not.
+/// medium the model is then the core kernel alone with a Lambertian exit
+/// and no single scattering: the core's share of an error, with two of
+/// its own. A diffusing half-space is darker towards grazing view
+/// (Chandrasekhar's law: at normal view about 1.3 times `flux / pi` under
+/// conservative isotropic scattering), which a shell's `f_core` resolves
+/// and the empty shell does not; and at oblique light the low orders that
+/// a shell's tables carry are missing (the slab suite's `no-shell` case:
+/// -31 to -54 % at 60/70).
 pub fn empty_shell(like: &Tables) -> Tables {
     let mut t = like.clone();
     let per_light = t.texels() * 3;

@@ -193,7 +193,9 @@ pub fn run(a: Args) -> Result<()> {
             &serde_json::json!({"rows": rows, "sweep": sweep, "sphere": curved.as_ref().map(|c| c.1)}),
         )?,
     )?;
-    let (rms, worst) = summary(&rows);
+    // The empty shell is a diagnostic of the core kernel, not the model.
+    let model_rows: Vec<Row> = rows.iter().filter(|r| r.case != SPHERE_EMPTY_CASE).cloned().collect();
+    let (rms, worst) = summary(&model_rows);
     let mut md = String::new();
     let cmd: Vec<String> = std::env::args().collect();
     let _ = writeln!(md, "# The model against the reference: accuracy suite\n");
@@ -218,7 +220,8 @@ pub fn run(a: Args) -> Result<()> {
     );
     let _ = writeln!(
         md,
-        "Over all cases, pairs and channels: tile-mean error RMS {:.2} %, worst {:.2} %.\n",
+        "Over all cases, pairs and channels (the empty-shell diagnostic left out): tile-mean error RMS {:.2} %, \
+         worst {:.2} %.\n",
         100.0 * rms,
         100.0 * worst
     );
@@ -231,8 +234,9 @@ pub fn run(a: Args) -> Result<()> {
              `srtf object`, seen along +z at {} x {} pixels and lit 0/deg: deg degrees from the camera. Means \
              over the {} pixels the object covers fully. `{SPHERE_EMPTY_CASE}` is the same sphere under an \
              empty shell (`f_irra = mu_l`, `f_shell = f_back = 0`, `f_core = 1`, depth 0): the core kernel \
-             alone, with a Lambertian exit, against the same reference; where it is right and the shell's \
-             rows are not, the error is in the tables on a curved surface, not in the core. Object {:.1} s \
+             alone, with a Lambertian exit and no single scattering, against the same reference. It shares \
+             the errors of the flat `no-shell` case at oblique light, which every lit point has under back \
+             light, so it bounds the core's part of the back-lit error rather than isolating it. Object {:.1} s \
              ({:.1} s under the empty shell), compression {:.1} s, frames {:.2} s, reference {:.1} s.\n\n{}",
             SPHERE_RADIUS_MM,
             a.texels,
@@ -258,7 +262,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     std::fs::write(a.out.join("accuracy.md"), md)?;
     println!(
-        "wrote {}: {} rows, tile-mean error RMS {:.2} %, worst {:.2} %",
+        "wrote {}: {} rows, tile-mean error RMS {:.2} %, worst {:.2} % (the empty-shell diagnostic left out)",
         a.out.join("accuracy.md").display(),
         rows.len(),
         100.0 * rms,
