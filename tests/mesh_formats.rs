@@ -751,3 +751,36 @@ fn builtins_are_watertight_outward_and_sized() {
     let builtin_json: Builtin = serde_json::from_str("\"torus\"").unwrap();
     assert_eq!(builtin_json, Builtin::Torus);
 }
+
+/// One triangle repeated 192 000 times, as its own three vertices each time
+/// (an attack on MikkTSpace's neighbour search, which is quadratic in the
+/// corners at one welded vertex: 16 000 copies took 4.8 s, 192 000 over
+/// 120 s). The import takes the linear tangent path, says so, and gives
+/// the tangent a single copy gets.
+#[test]
+fn repeated_triangles_import_in_linear_time() {
+    let copies = 192_000;
+    let mut obj = String::with_capacity(copies * 40);
+    for _ in 0..copies {
+        obj.push_str("v 0 0 0\nv 10 0 0\nv 0 10 0\nvt 0 0\nvt 1 0\nvt 0 1\n");
+    }
+    for i in 0..copies {
+        let (a, b, c) = (3 * i + 1, 3 * i + 2, 3 * i + 3);
+        obj.push_str(&format!("f {a}/{a} {b}/{b} {c}/{c}\n"));
+    }
+    let t = std::time::Instant::now();
+    let (m, r) = mesh::from_bytes(obj.as_bytes(), Format::Obj, &opts()).unwrap();
+    eprintln!("{copies} repeated triangles imported in {:.2} s", t.elapsed().as_secs_f64());
+    assert_eq!(m.triangles.len(), copies);
+    assert!(
+        r.warnings.iter().any(|w| w.contains("UV gradients instead of MikkTSpace")),
+        "the report says which tangents: {:?}",
+        r.warnings
+    );
+    let one = "v 0 0 0\nv 10 0 0\nv 0 10 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n";
+    let (single, rs) = mesh::from_bytes(one.as_bytes(), Format::Obj, &opts()).unwrap();
+    assert!(rs.warnings.iter().all(|w| !w.contains("MikkTSpace")), "{:?}", rs.warnings);
+    for (a, b) in m.tangents.iter().zip(single.tangents.iter().cycle()) {
+        assert!((*a - *b).length() < 1e-5, "{a:?} against one copy's {b:?}");
+    }
+}

@@ -10,7 +10,8 @@
 //!    [`normals::weighted_normals`].
 //! 4. Surface coordinates: the file's UVs times one scale per mesh (see the module
 //!    docs of [`super`]), or the automatic charts of [`uv::auto_charts`].
-//! 5. MikkTSpace tangents ([`tangent::mikktspace`]).
+//! 5. MikkTSpace tangents ([`tangent::mikktspace`]; from the UV gradients where
+//!    more than [`tangent::MAX_MIKKTSPACE_VALENCE`] corners share one vertex).
 //! 6. Stretch, area and topology measured into the [`ImportReport`]; the result is
 //!    checked with [`Mesh::validate`].
 
@@ -263,8 +264,16 @@ pub(crate) fn finish(
 
     // 5. Tangents.
     let before = positions.len();
-    let tangents = tangent::mikktspace(&mut positions, &mut normals, &mut uv_mm, &mut triangles);
+    let tangent::Tangents { tangents, max_valence, mikktspace } =
+        tangent::mikktspace(&mut positions, &mut normals, &mut uv_mm, &mut triangles);
     report.tangent_split_vertices = positions.len() - before;
+    if !mikktspace {
+        report.warn(format!(
+            "{max_valence} triangle corners share one vertex (position, normal and UV; more than {}): tangents from \
+             the triangles' UV gradients instead of MikkTSpace, whose cost grows as the square of that number",
+            tangent::MAX_MIKKTSPACE_VALENCE
+        ));
+    }
 
     let mesh = Mesh { positions, normals, uv_mm, tangents, triangles };
 

@@ -10,9 +10,49 @@
 //! first group of agreeing corners keeps it, each further group gets a copy with
 //! the same position, normal and `uv_mm`. The per-vertex tangent is the
 //! normalised mean of its group, re-orthogonalised against the normal.
+//!
+//! MikkTSpace's neighbour search is quadratic in the number of corners that
+//! share one (position, normal, `uv_mm`): a file of one triangle repeated
+//! 16 000 times took 4.5 s, and 64 000 about a minute. Where some vertex
+//! has more than [`MAX_MIKKTSPACE_VALENCE`] such corners (no mesh made for
+//! display does), the tangents come instead from each corner's triangle UV
+//! gradient, summed per vertex and orientation sign: linear, and the same
+//! convention (`+u` orthogonalised against the normal, `w` the sign).
+
+use std::collections::HashMap;
 
 use bevy_mikktspace::{Geometry, TangentSpace, generate_tangents};
 use glam::{Vec2, Vec3, Vec4};
+
+/// The most corners one welded vertex (equal position, normal and `uv_mm`)
+/// may have for MikkTSpace to run (module docs).
+pub const MAX_MIKKTSPACE_VALENCE: usize = 1024;
+
+/// The tangents of [`mikktspace`], and how they were made.
+#[derive(Clone, Debug)]
+pub struct Tangents {
+    /// One per (possibly new) vertex.
+    pub tangents: Vec<Vec4>,
+    /// The largest number of corners at one welded vertex.
+    pub max_valence: usize,
+    /// Whether MikkTSpace ran (false: UV gradients, see the module docs).
+    pub mikktspace: bool,
+}
+
+/// The largest number of corners that share one position, normal and
+/// `uv_mm` (bit for bit, as MikkTSpace welds them).
+fn max_welded_valence(positions: &[Vec3], normals: &[Vec3], uv_mm: &[Vec2], triangles: &[[u32; 3]]) -> usize {
+    let mut count: HashMap<[u32; 8], usize> = HashMap::with_capacity(positions.len());
+    let mut most = 0;
+    for &i in triangles.iter().flatten() {
+        let (p, n, u) = (positions[i as usize], normals[i as usize], uv_mm[i as usize]);
+        let key = [p.x, p.y, p.z, n.x, n.y, n.z, u.x, u.y].map(f32::to_bits);
+        let c = count.entry(key).or_insert(0);
+        *c += 1;
+        most = most.max(*c);
+    }
+    most
+}
 
 struct Input<'a> {
     positions: &'a [Vec3],
@@ -69,12 +109,16 @@ pub fn mikktspace(
     normals: &mut Vec<Vec3>,
     uv_mm: &mut Vec<Vec2>,
     triangles: &mut [[u32; 3]],
-) -> Vec<Vec4> {
-    let corners = {
+) -> Tangents {
+    let max_valence = max_welded_valence(positions, normals, uv_mm, triangles);
+    let run = max_valence <= MAX_MIKKTSPACE_VALENCE;
+    let corners = if run {
         let mut input = Input { positions, normals, uv_mm, triangles, corners: vec![None; triangles.len() * 3] };
         // The crate's error type has no variants: this cannot fail.
         let _ = generate_tangents(&mut input);
         input.corners
+    } else {
+        vec![None; triangles.len() * 3]
     };
 
     // Corners per vertex (compressed rows).
@@ -115,7 +159,10 @@ pub fn mikktspace(
                 }
             };
             let dir = orthogonal_unit(dir, normal);
-            let found = groups.iter().position(|g| g.2 == sign && g.1.normalize_or_zero().dot(dir) > 0.999);
+            // MikkTSpace's corners of one vertex agree unless the UV map
+            // splits it; UV gradients differ from triangle to triangle, so
+            // without MikkTSpace only the orientation sign splits a vertex.
+            let found = groups.iter().position(|g| g.2 == sign && (!run || g.1.normalize_or_zero().dot(dir) > 0.999));
             let index = match found {
                 Some(g) => {
                     groups[g].1 += dir;
@@ -144,7 +191,7 @@ pub fn mikktspace(
             tangents[v] = normal.any_orthonormal_vector().extend(1.0);
         }
     }
-    tangents
+    Tangents { tangents, max_valence, mikktspace: run }
 }
 
 #[cfg(test)]
@@ -166,7 +213,7 @@ mod tests {
     fn tangent_follows_u_and_sign_gives_v() {
         for sign in [1.0f32, -1.0] {
             let (mut p, mut n, mut uv, mut t) = quad(sign);
-            let tangents = mikktspace(&mut p, &mut n, &mut uv, &mut t);
+            let tangents = mikktspace(&mut p, &mut n, &mut uv, &mut t).tangents;
             assert_eq!(p.len(), 4);
             for (i, tan) in tangents.iter().enumerate() {
                 assert!((tan.truncate() - Vec3::X * sign).length() < 1e-5, "sign {sign}: vertex {i} tangent {tan:?}");
@@ -174,6 +221,31 @@ mod tests {
                 let bitangent = tan.w * n[i].cross(tan.truncate());
                 assert!((bitangent - Vec3::Y).length() < 1e-5, "bitangent {bitangent:?} should be +v = +y");
             }
+        }
+    }
+
+    /// A triangle repeated past the valence limit: the UV-gradient path
+    /// gives what MikkTSpace gives on one copy (a flat quad's tangent is
+    /// `+u` either way), and splits nothing.
+    #[test]
+    fn repeated_triangles_take_the_linear_path_with_the_same_tangents() {
+        let (p0, n0, uv0, t0) = quad(1.0);
+        let (mut p, mut n, mut uv) = (p0.clone(), n0.clone(), uv0.clone());
+        let mut t: Vec<[u32; 3]> = std::iter::repeat_n(t0[0], MAX_MIKKTSPACE_VALENCE + 1).collect();
+        let out = mikktspace(&mut p, &mut n, &mut uv, &mut t);
+        assert!(!out.mikktspace);
+        assert_eq!(out.max_valence, MAX_MIKKTSPACE_VALENCE + 1);
+        assert_eq!(p.len(), 4, "nothing split");
+        let (mut p1, mut n1, mut uv1, mut t1) = (p0, n0, uv0, vec![t0[0]]);
+        let one = mikktspace(&mut p1, &mut n1, &mut uv1, &mut t1);
+        assert!(one.mikktspace);
+        for i in 0..3 {
+            assert!(
+                (out.tangents[i] - one.tangents[i]).length() < 1e-5,
+                "{:?} vs {:?}",
+                out.tangents[i],
+                one.tangents[i]
+            );
         }
     }
 
@@ -186,7 +258,7 @@ mod tests {
         let mut normals = vec![Vec3::Z; 6];
         let mut p = positions.clone();
         let mut t = vec![[0u32, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]];
-        let tangents = mikktspace(&mut p, &mut normals, &mut uv, &mut t);
+        let tangents = mikktspace(&mut p, &mut normals, &mut uv, &mut t).tangents;
         assert_eq!(p.len(), 8, "the two middle vertices split");
         for (k, tri) in t.iter().enumerate() {
             let want = if k < 2 { 1.0 } else { -1.0 };
