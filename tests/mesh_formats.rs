@@ -754,8 +754,9 @@ fn builtins_are_watertight_outward_and_sized() {
 
 /// One triangle repeated 192 000 times, as its own three vertices each time
 /// (an attack on MikkTSpace's neighbour search, which is quadratic in the
-/// corners at one welded vertex: 16 000 copies took 4.8 s, 192 000 over
-/// 120 s). The import takes the linear tangent path, says so, and gives
+/// corners at one welded vertex: 16 000 copies took 4.8 s with it, and an
+/// outside check's 192 000 timed out at 120 s). The import takes the linear
+/// tangent path, says so, and gives
 /// the tangent a single copy gets.
 #[test]
 fn repeated_triangles_import_in_linear_time() {

@@ -13,7 +13,7 @@
 //!
 //! MikkTSpace's neighbour search is quadratic in the number of corners that
 //! share one (position, normal, `uv_mm`): a file of one triangle repeated
-//! 16 000 times took 4.5 s, and 64 000 about a minute. Where some vertex
+//! as 16 000 separate copies took 4.8 s to import with it. Where some vertex
 //! has more than [`MAX_MIKKTSPACE_VALENCE`] such corners (no mesh made for
 //! display does), the tangents come instead from each corner's triangle UV
 //! gradient, summed per vertex and orientation sign: linear, and the same

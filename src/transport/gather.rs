@@ -50,9 +50,10 @@
 //!   extinction `sigma_t - f sigma_s` (light the delta scatters along the
 //!   ray carries on). That is exact for the RTE with the true radiance
 //!   field, which the photons tally; what remains of the truncation is
-//!   `g^l - f` for `l > bands`. On the skin preset (g 0.8) it takes the
-//!   worst tile-mean error of `srtf bench accuracy` from 90 % to 20 %, and
-//!   on marble at g 0.9 from 50 % to 24 %. The cell average errs by the
+//!   `g^l - f` for `l > bands`. The worst tile-mean error of `srtf bench
+//!   accuracy` at 16 texels is 20 % with it and 88 % without on the skin
+//!   preset (g 0.8), 24 % and 53 % on marble at g 0.9 (BENCHMARKS.md,
+//!   "Delta-M scaling"). The cell average errs by the
 //!   radiance's curvature over a cell; it shrinks with the cell. The default cells are
 //!   2 x 2 voxels wide and one tall: the radiance falls steeply with depth
 //!   below the surface, and cells two voxels tall had `f_core` about 2.8 %
