@@ -1,7 +1,8 @@
 //! The accuracy suite (`srtf bench accuracy`) in its reduced form: every
 //! case end to end (precompute, object, compression, a GPU frame) against
 //! `srtf reference` (the slab tracer, and the mesh tracer for the
-//! skin1-shell material on a sphere), at 16 x 16 texels, 2000 photons per light and 256
+//! skin1-shell material on a sphere, and for the same sphere under an empty
+//! shell), at 16 x 16 texels, 2000 photons per light and 256
 //! samples per pixel (about 3 minutes on two cores), and the command itself
 //! writing its report.
 //!

@@ -536,13 +536,19 @@ pub fn sphere(
     let medium = core("skin1");
     let (mesh, _) = builtin::uv_sphere(SPHERE_RADIUS_MM as f32, 48, 96).map_err(|e| err("object")(&e))?;
     let t1 = Instant::now();
-    let object =
-        ObjectAsset::precompute(mesh, tables, SPHERE_CASE, &medium, &ObjectSettings::default(), &|_| {}, &cancel)
-            .map_err(|e| err("object")(&e))?;
+    let object = ObjectAsset::precompute(
+        mesh.clone(),
+        tables,
+        SPHERE_CASE,
+        &medium,
+        &ObjectSettings::default(),
+        &|_| {},
+        &cancel,
+    )
+    .map_err(|e| err("object")(&e))?;
     let mut run = SphereRun { object_s: t1.elapsed().as_secs_f64(), ..SphereRun::default() };
     let empty = empty_shell(tables);
     let t1 = Instant::now();
-    let (mesh, _) = builtin::uv_sphere(SPHERE_RADIUS_MM as f32, 48, 96).map_err(|e| err("object")(&e))?;
     let empty_object =
         ObjectAsset::precompute(mesh, &empty, SPHERE_EMPTY_CASE, &medium, &ObjectSettings::default(), &|_| {}, &cancel)
             .map_err(|e| err("object")(&e))?;
