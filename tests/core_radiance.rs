@@ -279,7 +279,24 @@ fn object_asset_round_trip_and_corruption() {
     assert_eq!(back.mesh, obj.mesh);
     assert_eq!(back.core_radiance, obj.core_radiance);
     assert_eq!(back.transfer, obj.transfer);
-    assert_eq!(back.header, obj.header);
+    // Everything but the wall times, which are not content: the same inputs
+    // encode to the same bytes, so a job run again repairs a damaged blob.
+    let mut timed = back.header.clone();
+    assert_eq!((timed.stats.core_seconds, timed.stats.transfer_seconds), (0.0, 0.0));
+    (timed.stats.core_seconds, timed.stats.transfer_seconds) =
+        (obj.header.stats.core_seconds, obj.header.stats.transfer_seconds);
+    assert_eq!(timed, obj.header);
+    let again = ObjectAsset::precompute(
+        back.mesh.clone(),
+        &t,
+        "material-id",
+        &core("marble"),
+        &settings,
+        &|_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    assert_eq!(again.encode(), bytes, "the same inputs give the same bytes");
     assert!(obj.core_radiance.iter().any(|&x| x > 0.0));
     // A flipped byte fails the checksum; a truncated file fails too.
     let mut bad = bytes.clone();

@@ -69,6 +69,11 @@ pub struct Args {
     /// frame streams are exempt).
     #[arg(long, default_value_t = 120)]
     pub request_timeout_s: u64,
+    /// At start, hash every stored blob in the background at most this
+    /// fast, MiB/s (0: no scrub); damaged assets show in their records and
+    /// /readyz, and answer 409 checksum_mismatch until repaired.
+    #[arg(long, default_value_t = 64)]
+    pub scrub_mib_s: u64,
     /// Threads of the precompute and render pool (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -207,6 +212,7 @@ pub fn run(a: Args) -> Result<()> {
     config.token = a.token.clone().or_else(|| std::env::var("SRTF_TOKEN").ok()).filter(|t| !t.is_empty());
     config.cors_origin = a.cors_origin.clone();
     config.request_timeout = Duration::from_secs(a.request_timeout_s.max(1));
+    config.scrub_bytes_per_second = a.scrub_mib_s << 20;
     let service = Service::start(config).with_context(|| format!("opening the data directory {}", a.data.display()))?;
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the async runtime")?;
     rt.block_on(async move {

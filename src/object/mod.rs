@@ -59,9 +59,11 @@ pub struct ObjectStats {
     pub evals_per_vertex: f64,
     /// Shadow rays cast (core radiance + transfer).
     pub rays: u64,
-    /// Wall time of the core radiance, s.
+    /// Wall time of the core radiance, s. Written as 0 to a file
+    /// ([`ObjectAsset::encode`]): a time is not content, and with it in the
+    /// hash the same inputs would give a new id on every run.
     pub core_seconds: f64,
-    /// Wall time of the transfer matrices, s.
+    /// Wall time of the transfer matrices, s (0 in a file, as above).
     pub transfer_seconds: f64,
     /// Surface area, mm^2.
     #[serde(default)]
@@ -235,7 +237,8 @@ impl ObjectAsset {
         })
     }
 
-    /// Encodes the object file.
+    /// Encodes the object file, without the wall times (see
+    /// [`ObjectStats::core_seconds`]): the same inputs give the same bytes.
     pub fn encode(&self) -> Vec<u8> {
         let m = &self.mesh;
         let mut p = Vec::new();
@@ -246,7 +249,9 @@ impl ObjectAsset {
         put_u32s(&mut p, m.triangles.iter().flatten().copied());
         put_f32s(&mut p, self.core_radiance.iter().copied());
         put_f32s(&mut p, self.transfer.iter().copied());
-        asset::encode(KIND, VERSION, &self.header, &p)
+        let mut header = self.header.clone();
+        (header.stats.core_seconds, header.stats.transfer_seconds) = (0.0, 0.0);
+        asset::encode(KIND, VERSION, &header, &p)
     }
 
     /// Decodes an object file; returns the asset and its content id.

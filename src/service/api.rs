@@ -28,7 +28,7 @@ use super::error::ApiError;
 use super::frames::blocking;
 use super::jobs::{CancelError, JobSpec, JobView, MeshSource, SubmitError, Submitted};
 use super::render::{Format, FrameParams, Light, Mode, Projection, normalize};
-use super::store::{AssetKind, AssetRecord, content_id, is_id};
+use super::store::{AssetKind, AssetRecord, is_id};
 
 type S = Arc<AppState>;
 type ApiResult<T = Response> = Result<T, ApiError>;
@@ -178,8 +178,7 @@ fn reference(s: &AppState, kind: AssetKind, id: &str, field: &str) -> ApiResult<
 
 /// Stores an upload: 201 with the record, or 200 if the same bytes were stored before.
 fn stored(s: &AppState, kind: AssetKind, bytes: &[u8], name: &str, params: Value) -> ApiResult {
-    let existed = s.store.has(kind, &content_id(kind, bytes));
-    let rec = s.store.put(kind, bytes, name, params)?;
+    let (rec, existed) = s.store.put_new(kind, bytes, name, params)?;
     let status = if existed { StatusCode::OK } else { StatusCode::CREATED };
     let loc = format!("/v1/{}/{}", collection(kind), rec.id);
     Ok((status, [(header::LOCATION, loc)], Json(rec)).into_response())
@@ -206,12 +205,19 @@ async fn healthz() -> Json<Value> {
 
 async fn readyz(State(s): State<S>) -> Response {
     if s.ready.load(std::sync::atomic::Ordering::Relaxed) {
+        // Damage is reported, not a reason to leave the pool: every other
+        // asset serves, and a damaged one answers 409 until it is repaired.
+        let damaged: Vec<Value> =
+            s.store.damaged().into_iter().map(|(id, reason)| json!({"id": id, "reason": reason})).collect();
+        let scrub = s.scrub.lock().unwrap().clone();
         Json(json!({
             "status": "ready",
             "queued": s.jobs.queue_depth(),
             "renderer": s.renderer.name(),
             "adapter": s.renderer.describe(),
             "gpu_resident_bytes": s.renderer.resident_bytes(),
+            "damaged": damaged,
+            "scrub": scrub.map(|r| json!({"checked": r.checked, "bytes": r.bytes, "complete": r.complete})),
         }))
         .into_response()
     } else {

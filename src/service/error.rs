@@ -102,6 +102,17 @@ impl From<super::store::StoreError> for ApiError {
     fn from(e: super::store::StoreError) -> Self {
         match e {
             super::store::StoreError::Missing(id) => ApiError::not_found("asset", &id),
+            // The request is sound; a stored asset it needs is not. 409:
+            // it conflicts with the state of the store, and the detail says
+            // how to repair it (the same bytes again, or the job again).
+            super::store::StoreError::Corrupt(id) => ApiError::new(
+                StatusCode::CONFLICT,
+                "checksum_mismatch",
+                format!(
+                    "stored asset {id} is damaged (its bytes do not match its id): upload the original bytes \
+                     again, or re-run the job that made it"
+                ),
+            ),
             e => ApiError::internal(e),
         }
     }

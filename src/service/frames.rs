@@ -51,9 +51,19 @@ fn compressed_of(store: &Store, material: &str) -> Result<(Compressed, String), 
         .rev()
         .find(|r| r.parameters.get("material").and_then(|m| m.as_str()) == Some(material));
     if let Some(r) = found {
-        let bytes = store.read(AssetKind::Compressed, &r.id)?;
-        let (c, _) = Compressed::decode(&bytes).map_err(ApiError::internal)?;
-        return Ok((c, r.id));
+        match store.read(AssetKind::Compressed, &r.id) {
+            Ok(bytes) => {
+                let (c, _) = Compressed::decode(&bytes).map_err(ApiError::internal)?;
+                return Ok((c, r.id));
+            }
+            // A damaged compressed form is made again from its material
+            // below; compression is deterministic, so storing it repairs
+            // the blob under the same id when the job used the defaults.
+            Err(StoreError::Corrupt(id)) => {
+                tracing::warn!(compressed = %id, material, "compressed material damaged: compressing it again");
+            }
+            Err(e) => return Err(e.into()),
+        }
     }
     let mb = store.read(AssetKind::Material, material).map_err(|e| match e {
         StoreError::Missing(m) => ApiError::internal(format!("the object's material {m} is missing")),

@@ -59,6 +59,15 @@
 //!   `queued` or `running` are queued again (material jobs resume from their
 //!   per-unit checkpoints), or failed with the reason when an input is gone.
 //! - Progress fractions are in memory only (they are recomputed when a job resumes).
+//! - A blob whose bytes no longer hash to its id (bit rot, a same-size
+//!   overwrite, a lost file) is never taken as stored: an upload of the
+//!   original bytes or a re-run of the job that made it rewrites it (an
+//!   object's file holds no wall times, so the same inputs give the same
+//!   bytes), and a damaged compressed material is made again from its
+//!   material. A scrub at start hashes every blob in the background
+//!   (`--scrub-mib-s`, default 64); what is damaged shows in its record
+//!   (`damaged`) and `/readyz`, and requests that need it answer 409
+//!   `checksum_mismatch` ([`store`], "Damage and repair").
 
 pub mod api;
 pub mod error;
@@ -166,6 +175,10 @@ pub struct Config {
     /// Longest time to answer an ordinary request (503 `timeout` beyond);
     /// the event and frame streams are exempt.
     pub request_timeout: Duration,
+    /// The scrub at start hashes every stored blob at most this fast,
+    /// bytes per second (0: no scrub); damaged assets are reported in their
+    /// records and `/readyz` ([`store::Store::scrub`]).
+    pub scrub_bytes_per_second: u64,
 }
 
 impl Config {
@@ -193,6 +206,7 @@ impl Config {
             token: None,
             cors_origin: None,
             request_timeout: Duration::from_secs(120),
+            scrub_bytes_per_second: 64 << 20,
         }
     }
 }
@@ -217,6 +231,10 @@ pub struct AppState {
     pub environments: EnvCache,
     /// Set once recovery is done; cleared at shutdown.
     pub ready: AtomicBool,
+    /// The scrub's last report (none until it has finished).
+    pub scrub: std::sync::Mutex<Option<store::ScrubReport>>,
+    /// Set at shutdown: the scrub stops.
+    stopping: Arc<AtomicBool>,
     /// Request ids.
     next_request: AtomicU64,
 }
@@ -282,14 +300,40 @@ impl Service {
             metrics,
             renderer,
             ready: AtomicBool::new(true),
+            scrub: std::sync::Mutex::new(None),
+            stopping: Arc::new(AtomicBool::new(false)),
             next_request: AtomicU64::new(1),
         });
+        let rate = state.config.scrub_bytes_per_second;
+        if rate > 0 {
+            let st = Arc::downgrade(&state);
+            let (store, stop) = (state.store.clone(), state.stopping.clone());
+            std::thread::Builder::new()
+                .name("srtf-scrub".into())
+                .spawn(move || match store.scrub(rate, &stop) {
+                    Ok(rep) => {
+                        tracing::info!(
+                            checked = rep.checked,
+                            bytes = rep.bytes,
+                            damaged = rep.damaged.len(),
+                            complete = rep.complete,
+                            "store scrub finished"
+                        );
+                        if let Some(st) = st.upgrade() {
+                            *st.scrub.lock().unwrap() = Some(rep);
+                        }
+                    }
+                    Err(e) => tracing::error!(error = %e, "store scrub failed"),
+                })
+                .map_err(store::StoreError::Io)?;
+        }
         Ok(Service { state })
     }
 
     /// Stops the workers (running jobs stay queued for the next start).
     pub fn shutdown(&self) {
         self.state.ready.store(false, Ordering::Relaxed);
+        self.state.stopping.store(true, Ordering::Relaxed);
         self.state.jobs.shutdown();
     }
 }

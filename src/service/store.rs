@@ -20,9 +20,23 @@
 //! names a complete blob; a blob without a record (a crash between the two)
 //! is harmless and is adopted when the same bytes arrive again. Every read
 //! recomputes the hash and refuses a blob whose bytes do not match its id.
+//!
+//! # Damage and repair
+//! "Already stored" means a blob whose bytes hash to its id, never just one
+//! of the right size: [`Store::put`] and [`Store::has`] hash the blob, so
+//! a same-size corruption is rewritten when the original bytes arrive again
+//! (an upload, or a job that makes them) and a job whose result is damaged
+//! runs again. A blob found damaged (by a read, a put or [`Store::scrub`])
+//! is remembered in memory with its reason; records carry it as `damaged`,
+//! and a repair clears it. The record itself never stores the mark: the
+//! blob is the truth, and a scrub at start finds the damage again.
 
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
@@ -49,8 +63,9 @@ pub enum StoreError {
         /// What is wrong.
         message: String,
     },
-    /// A blob's bytes do not hash to its id.
-    #[error("blob {0} is corrupt: its content does not match its id")]
+    /// A blob's bytes do not hash to its id, or the blob of a record is
+    /// missing.
+    #[error("stored asset {0} is damaged: its bytes do not match its id")]
     Corrupt(String),
     /// No blob or record with this id.
     #[error("no asset {0}")]
@@ -162,12 +177,33 @@ pub struct AssetRecord {
     /// Kind-specific facts: dimensions, import options and report, the job
     /// that made it, the ids it was made from.
     pub parameters: serde_json::Value,
+    /// Why the stored bytes cannot be used (they do not hash to the id, or
+    /// the blob is missing), when a read or a scrub found so; absent when
+    /// intact. Upload the original bytes again, or re-run the job that made
+    /// them, to repair it. Never persisted (module docs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damaged: Option<String>,
+}
+
+/// What [`Store::scrub`] found.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ScrubReport {
+    /// Blobs checked.
+    pub checked: usize,
+    /// Bytes hashed.
+    pub bytes: u64,
+    /// Ids found damaged.
+    pub damaged: Vec<String>,
+    /// Whether the scrub went through every record (false: stopped early).
+    pub complete: bool,
 }
 
 /// The store: a data directory and its database.
 pub struct Store {
     dir: PathBuf,
     db: Database,
+    /// Damaged assets: id -> reason (module docs).
+    damaged: Mutex<BTreeMap<String, String>>,
 }
 
 impl Store {
@@ -181,7 +217,7 @@ impl Store {
             w.open_table(JOBS)?;
         }
         w.commit()?;
-        Ok(Store { dir: dir.to_path_buf(), db })
+        Ok(Store { dir: dir.to_path_buf(), db, damaged: Mutex::new(BTreeMap::new()) })
     }
 
     /// The data directory.
@@ -200,7 +236,8 @@ impl Store {
 
     /// Stores `bytes` as an asset of `kind` and records it; the same bytes
     /// give the same id and are stored once (the first record is kept).
-    /// Returns the record.
+    /// A blob already there is hashed, and rewritten if it does not match
+    /// (a repair: the damage mark is cleared). Returns the record.
     pub fn put(
         &self,
         kind: AssetKind,
@@ -208,31 +245,110 @@ impl Store {
         name: &str,
         parameters: serde_json::Value,
     ) -> Result<AssetRecord, StoreError> {
+        self.put_new(kind, bytes, name, parameters).map(|(r, _)| r)
+    }
+
+    /// [`Store::put`], also saying whether an intact copy was there before.
+    pub fn put_new(
+        &self,
+        kind: AssetKind,
+        bytes: &[u8],
+        name: &str,
+        parameters: serde_json::Value,
+    ) -> Result<(AssetRecord, bool), StoreError> {
         let id = content_id(kind, bytes);
-        if let Some(r) = self.asset(&id)? {
-            if r.kind == kind && self.blob_ok(&r) {
-                return Ok(r);
-            }
-        }
+        let prev = self.asset(&id)?.filter(|r| r.kind == kind);
         let path = self.blob_path(&id);
         let intact = std::fs::read(&path).is_ok_and(|b| verify(kind, &id, &b));
         if !intact {
+            if path.exists() {
+                tracing::warn!(id = %id, kind = kind.name(), "rewriting a damaged blob with bytes that match its id");
+            }
             write_durably(&path, bytes)?;
         }
-        let rec = AssetRecord {
-            id: id.clone(),
-            kind,
-            name: name.to_string(),
-            size: bytes.len() as u64,
-            created: now_rfc3339(),
-            parameters,
+        self.damaged.lock().unwrap().remove(&id);
+        if let (Some(mut r), true) = (prev.clone(), intact) {
+            r.damaged = None;
+            return Ok((r, true));
+        }
+        let rec = match prev {
+            Some(r) => AssetRecord { size: bytes.len() as u64, damaged: None, ..r },
+            None => AssetRecord {
+                id: id.clone(),
+                kind,
+                name: name.to_string(),
+                size: bytes.len() as u64,
+                created: now_rfc3339(),
+                parameters,
+                damaged: None,
+            },
         };
         self.put_json(ASSETS, &id, &rec)?;
-        Ok(rec)
+        Ok((rec, false))
     }
 
-    fn blob_ok(&self, r: &AssetRecord) -> bool {
-        std::fs::metadata(self.blob_path(&r.id)).is_ok_and(|m| m.len() == r.size)
+    /// Marks `id` damaged for `reason` (module docs).
+    fn mark_damaged(&self, id: &str, reason: &str) {
+        let mut d = self.damaged.lock().unwrap();
+        if d.insert(id.to_string(), reason.to_string()).is_none() {
+            tracing::error!(id, reason, "stored asset is damaged");
+        }
+    }
+
+    /// The damaged assets known now: id -> reason.
+    pub fn damaged(&self) -> BTreeMap<String, String> {
+        self.damaged.lock().unwrap().clone()
+    }
+
+    fn with_damage(&self, mut r: AssetRecord) -> AssetRecord {
+        r.damaged = self.damaged.lock().unwrap().get(&r.id).cloned();
+        r
+    }
+
+    /// Hashes the blob of record `r`: its size if it matches, else the reason.
+    fn check(&self, r: &AssetRecord) -> Result<u64, String> {
+        match std::fs::read(self.blob_path(&r.id)) {
+            Ok(b) if verify(r.kind, &r.id, &b) => Ok(b.len() as u64),
+            Ok(b) => Err(format!("its {} bytes do not hash to its id", b.len())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err("its blob is missing".into()),
+            Err(e) => Err(format!("its blob cannot be read: {e}")),
+        }
+    }
+
+    /// Hashes every stored blob, at most `bytes_per_second` (0: no limit),
+    /// marking the damaged ones and clearing marks on blobs found intact;
+    /// stops early when `stop` is set.
+    pub fn scrub(&self, bytes_per_second: u64, stop: &AtomicBool) -> Result<ScrubReport, StoreError> {
+        let records: Vec<AssetRecord> = self.all_json(ASSETS)?;
+        let t0 = Instant::now();
+        let mut rep = ScrubReport::default();
+        for r in records {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(rep);
+            }
+            match self.check(&r) {
+                Ok(n) => {
+                    rep.bytes += n;
+                    self.damaged.lock().unwrap().remove(&r.id);
+                }
+                Err(why) => {
+                    rep.bytes += r.size;
+                    self.mark_damaged(&r.id, &why);
+                    rep.damaged.push(r.id.clone());
+                }
+            }
+            rep.checked += 1;
+            if bytes_per_second > 0 {
+                // Sleep off what the budget has not earned yet, in short
+                // steps so that `stop` is seen.
+                let due = Duration::from_secs_f64(rep.bytes as f64 / bytes_per_second as f64);
+                while t0.elapsed() < due && !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep((due - t0.elapsed()).min(Duration::from_millis(50)));
+                }
+            }
+        }
+        rep.complete = true;
+        Ok(rep)
     }
 
     /// The record of asset `id`, if any.
@@ -240,13 +356,17 @@ impl Store {
         if !is_id(id) {
             return Ok(None);
         }
-        self.get_json(ASSETS, id)
+        Ok(self.get_json::<AssetRecord>(ASSETS, id)?.map(|r| self.with_damage(r)))
     }
 
     /// Every asset of `kind`, oldest first.
     pub fn assets(&self, kind: AssetKind) -> Result<Vec<AssetRecord>, StoreError> {
-        let mut v: Vec<AssetRecord> =
-            self.all_json(ASSETS)?.into_iter().filter(|r: &AssetRecord| r.kind == kind).collect();
+        let mut v: Vec<AssetRecord> = self
+            .all_json(ASSETS)?
+            .into_iter()
+            .filter(|r: &AssetRecord| r.kind == kind)
+            .map(|r| self.with_damage(r))
+            .collect();
         v.sort_by(|a, b| a.created.cmp(&b.created).then(a.id.cmp(&b.id)));
         Ok(v)
     }
@@ -258,18 +378,34 @@ impl Store {
             _ => return Err(StoreError::Missing(id.to_string())),
         }
         let bytes = std::fs::read(self.blob_path(id)).map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => StoreError::Missing(id.to_string()),
+            std::io::ErrorKind::NotFound => {
+                self.mark_damaged(id, "its blob is missing");
+                StoreError::Corrupt(id.to_string())
+            }
             _ => StoreError::Io(e),
         })?;
         if !verify(kind, id, &bytes) {
+            self.mark_damaged(id, &format!("its {} bytes do not hash to its id", bytes.len()));
             return Err(StoreError::Corrupt(id.to_string()));
         }
+        self.damaged.lock().unwrap().remove(id);
         Ok(bytes)
     }
 
-    /// Whether asset `id` of `kind` has a record and a blob of its size.
+    /// Whether asset `id` of `kind` has a record and a blob whose bytes hash
+    /// to its id (hashed now; a damaged one is marked).
     pub fn has(&self, kind: AssetKind, id: &str) -> bool {
-        matches!(self.asset(id), Ok(Some(r)) if r.kind == kind && self.blob_ok(&r))
+        let Ok(Some(r)) = self.asset(id) else { return false };
+        if r.kind != kind {
+            return false;
+        }
+        match self.check(&r) {
+            Ok(_) => true,
+            Err(why) => {
+                self.mark_damaged(id, &why);
+                false
+            }
+        }
     }
 
     /// Writes (inserts or replaces) a job record.
@@ -401,5 +537,50 @@ mod tests {
         let s = Store::open(dir.path()).unwrap();
         assert!(s.asset(&a.id).unwrap().is_some(), "records survive reopening");
         assert!(s.asset("../../etc/passwd").unwrap().is_none());
+    }
+
+    #[test]
+    fn a_same_size_corruption_is_found_reported_and_repaired() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        let bytes = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+        let (a, existed) = s.put_new(AssetKind::Mesh, bytes, "a.obj", serde_json::json!({"x": 1})).unwrap();
+        assert!(!existed && s.has(AssetKind::Mesh, &a.id));
+        let mut bad = bytes.to_vec();
+        bad[2] = b'9';
+        std::fs::write(s.blob_path(&a.id), &bad).unwrap();
+        // The size still matches: only the hash tells.
+        assert!(!s.has(AssetKind::Mesh, &a.id), "a same-size corruption is not 'stored'");
+        let r = s.asset(&a.id).unwrap().unwrap();
+        assert!(r.damaged.as_deref().is_some_and(|d| d.contains("do not hash")), "{r:?}");
+        assert_eq!(s.damaged().len(), 1);
+        // The original bytes again: rewritten, the first record kept, the mark cleared.
+        let (b, existed) = s.put_new(AssetKind::Mesh, bytes, "b.obj", serde_json::json!({})).unwrap();
+        assert!(!existed, "a damaged copy is not an existing one");
+        assert_eq!((b.name.as_str(), &b.parameters), ("a.obj", &serde_json::json!({"x": 1})));
+        assert_eq!(b.damaged, None);
+        assert_eq!(s.read(AssetKind::Mesh, &a.id).unwrap(), bytes);
+        assert!(s.damaged().is_empty());
+        // The scrub finds a corruption nothing has read yet, and a missing blob.
+        let c = s.put(AssetKind::Mesh, b"v 2 2 2\n", "c.obj", serde_json::json!({})).unwrap();
+        std::fs::write(s.blob_path(&a.id), &bad).unwrap();
+        std::fs::remove_file(s.blob_path(&c.id)).unwrap();
+        let stop = AtomicBool::new(false);
+        let rep = s.scrub(0, &stop).unwrap();
+        assert!(rep.complete && rep.checked == 2, "{rep:?}");
+        let mut want = vec![a.id.clone(), c.id.clone()];
+        want.sort();
+        let mut got = rep.damaged.clone();
+        got.sort();
+        assert_eq!(got, want);
+        assert!(s.damaged()[&c.id].contains("missing"));
+        assert!(matches!(s.read(AssetKind::Mesh, &c.id), Err(StoreError::Corrupt(_))));
+        // A rate limit is kept: 2 x 8 bytes at 64 B/s take at least 0.25 s.
+        s.put(AssetKind::Mesh, b"v 2 2 2\n", "c.obj", serde_json::json!({})).unwrap();
+        s.put(AssetKind::Mesh, bytes, "a.obj", serde_json::json!({})).unwrap();
+        let t = Instant::now();
+        let rep = s.scrub(64, &stop).unwrap();
+        assert!(rep.damaged.is_empty() && s.damaged().is_empty(), "{rep:?}");
+        assert!(t.elapsed() >= Duration::from_secs_f64(rep.bytes as f64 / 64.0 * 0.99), "{:?}", t.elapsed());
     }
 }
