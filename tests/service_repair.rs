@@ -123,3 +123,73 @@ async fn damaged_blobs_are_reported_and_repaired() {
     assert!(crec.get("damaged").is_none(), "{crec}");
     srv.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_truncated_database_is_rebuilt_from_the_sidecars() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = start(dir.path()).await;
+    let http = srv.http.clone();
+    let (object, material, compressed) = tiny_object(&srv, icosphere_obj(10.0, 2)).await;
+    let records = |srv: &Server| {
+        let (http, urls) = (
+            srv.http.clone(),
+            [
+                srv.url(&format!("/v1/objects/{object}")),
+                srv.url(&format!("/v1/compressed/{compressed}")),
+                srv.url("/v1/meshes"),
+                srv.url(&format!("/v1/materials/{material}")),
+                srv.url("/v1/volumes"),
+            ],
+        );
+        async move {
+            let mut out = Vec::new();
+            for u in urls {
+                let (st, v) = get_json(&http, &u).await;
+                assert_eq!(st, 200, "{u}: {v}");
+                out.push(v);
+            }
+            out
+        }
+    };
+    let before = records(&srv).await;
+    // An unfinished job: a material job of many short units (the photon
+    // estimator, two lights a unit), stopped at once, between units.
+    let vid = before[4]["items"][0]["id"].clone();
+    let slow = json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 200000, "batches": 4, "light_group": 2, "estimator": "photon"});
+    let (st, sub) = post_json(&http, &srv.url("/v1/materials"), &json!({"volume": vid, "settings": slow})).await;
+    assert_eq!(st, 202, "{sub}");
+    let unfinished = sub["job"]["id"].as_str().unwrap().to_string();
+    let t0 = Instant::now();
+    loop {
+        let (_, j) = get_json(&http, &srv.url(&format!("/v1/jobs/{unfinished}"))).await;
+        if j["state"] == "running" {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "{j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    srv.stop().await;
+
+    // Truncate the database to a third (before: the service did not start).
+    let db = dir.path().join("meta.redb");
+    let len = std::fs::metadata(&db).unwrap().len();
+    std::fs::OpenOptions::new().write(true).open(&db).unwrap().set_len(len / 3).unwrap();
+
+    let srv = start(dir.path()).await;
+    let (_, ready) = get_json(&srv.http, &srv.url("/readyz")).await;
+    assert!(ready["rebuilt"].as_str().is_some_and(|r| r.contains("sidecar")), "{ready}");
+    let aside = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .any(|n| n.starts_with("meta.redb.damaged-"));
+    assert!(aside, "the damaged database is kept aside");
+    // Every record as it was: names, import options, links, creation times.
+    let after = records(&srv).await;
+    assert_eq!(after, before);
+    let frame = srv.url(&format!("/v1/objects/{object}/frame?width=24&height=24&light=0,0,1,2"));
+    assert_eq!(srv.http.get(&frame).send().await.unwrap().status(), 200);
+    let (_, job) = get_json(&srv.http, &srv.url(&format!("/v1/jobs/{unfinished}"))).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    assert!(job["error"].as_str().is_some_and(|e| e.contains("rebuilt")), "{job}");
+    srv.stop().await;
+}

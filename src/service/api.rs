@@ -217,6 +217,7 @@ async fn readyz(State(s): State<S>) -> Response {
             "adapter": s.renderer.describe(),
             "gpu_resident_bytes": s.renderer.resident_bytes(),
             "damaged": damaged,
+            "rebuilt": s.store.rebuilt(),
             "scrub": scrub.map(|r| json!({"checked": r.checked, "bytes": r.bytes, "complete": r.complete})),
         }))
         .into_response()

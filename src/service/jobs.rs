@@ -294,7 +294,14 @@ impl Jobs {
                 .filter(|(k, id)| !s.has(*k, id))
                 .map(|(k, id)| format!("{} {id}", k.name()))
                 .collect();
-            if !missing.is_empty() {
+            if let Some(why) = s.rebuilt() {
+                // The sidecar of a running job is as old as its last state
+                // change; the job is not resumed on a record that may be stale.
+                j.state = JobState::Failed;
+                j.error = Some(format!("interrupted: {why}; submit it again"));
+                j.finished = Some(now_rfc3339());
+                tracing::warn!(job = %j.id, error = ?j.error, "unfinished job failed after the rebuild");
+            } else if !missing.is_empty() {
                 j.state = JobState::Failed;
                 j.error = Some(format!("after a restart, input {} is missing", missing.join(", ")));
                 j.finished = Some(now_rfc3339());

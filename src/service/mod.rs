@@ -68,6 +68,9 @@
 //!   (`--scrub-mib-s`, default 64); what is damaged shows in its record
 //!   (`damaged`) and `/readyz`, and requests that need it answer 409
 //!   `checksum_mismatch` ([`store`], "Damage and repair").
+//! - Every record is also a sidecar file; a metadata database that does not
+//!   open is set aside and rebuilt from them, and jobs it left unfinished
+//!   are failed with that reason (`/readyz` says `rebuilt`).
 
 pub mod api;
 pub mod error;

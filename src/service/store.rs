@@ -10,6 +10,8 @@
 //!   and environment uploads) the BLAKE3 of all the bytes.
 //! - `meta.redb`: tables `assets` (id -> [`AssetRecord`] JSON) and `jobs`
 //!   (id -> [`super::jobs::JobRecord`] JSON).
+//! - `blobs/<first two hex>/<id>.json` and `jobs/<id>.json`: each record
+//!   again, as a sidecar file ("Sidecars and rebuild").
 //! - `checkpoints/<job id>/`: finished work units of running material jobs.
 //!
 //! # Durability
@@ -30,6 +32,17 @@
 //! is remembered in memory with its reason; records carry it as `damaged`,
 //! and a repair clears it. The record itself never stores the mark: the
 //! blob is the truth, and a scrub at start finds the damage again.
+//!
+//! # Sidecars and rebuild
+//! Every asset and job record is also written, durably and before the
+//! database commit, as a small JSON file: an asset's beside its blob, a
+//! job's in `jobs/`. A raw upload cannot tell its own name, import options
+//! or links, so without them a lost database would lose those. When
+//! `meta.redb` cannot be opened (truncated, corrupt), it is moved aside as
+//! `meta.redb.damaged-<unix seconds>`, a new one is built from the
+//! sidecars, and [`Store::rebuilt`] says why, so the job system can fail
+//! the jobs that were unfinished with that reason. A store from a build
+//! without sidecars gets them written at open.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -38,7 +51,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
+use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition, TableHandle};
 use serde::{Deserialize, Serialize};
 
 /// Asset records by id.
@@ -204,20 +217,124 @@ pub struct Store {
     db: Database,
     /// Damaged assets: id -> reason (module docs).
     damaged: Mutex<BTreeMap<String, String>>,
+    /// Why the database was rebuilt from the sidecars at open, if it was.
+    rebuilt: Option<String>,
+}
+
+/// Opens or creates the database with both tables.
+fn open_db(path: &Path) -> Result<Database, StoreError> {
+    let db = Database::create(path)?;
+    let w = db.begin_write()?;
+    {
+        w.open_table(ASSETS)?;
+        w.open_table(JOBS)?;
+    }
+    w.commit()?;
+    Ok(db)
 }
 
 impl Store {
-    /// Opens (creating if needed) the store in `dir`.
+    /// Opens (creating if needed) the store in `dir`; a database that does
+    /// not open is rebuilt from the sidecars (module docs).
     pub fn open(dir: &Path) -> Result<Store, StoreError> {
         std::fs::create_dir_all(dir.join("blobs"))?;
-        let db = Database::create(dir.join("meta.redb"))?;
-        let w = db.begin_write()?;
+        std::fs::create_dir_all(dir.join("jobs"))?;
+        let path = dir.join("meta.redb");
+        let (db, rebuilt) = match open_db(&path) {
+            Ok(db) => (db, None),
+            Err(e) => {
+                let aside = dir.join(format!("meta.redb.damaged-{}", unix_now() as u64));
+                tracing::error!(error = %e, aside = %aside.display(), "the metadata database does not open: rebuilding it from the sidecar records");
+                std::fs::rename(&path, &aside)?;
+                (
+                    open_db(&path)?,
+                    Some(format!("the metadata database did not open ({e}) and was rebuilt from the sidecar records")),
+                )
+            }
+        };
+        let store = Store { dir: dir.to_path_buf(), db, damaged: Mutex::new(BTreeMap::new()), rebuilt };
+        if store.rebuilt.is_some() {
+            store.load_sidecars()?;
+        } else {
+            store.write_missing_sidecars()?;
+        }
+        Ok(store)
+    }
+
+    /// Why the database was rebuilt from the sidecars when it was opened
+    /// (none: it opened).
+    pub fn rebuilt(&self) -> Option<&str> {
+        self.rebuilt.as_deref()
+    }
+
+    fn asset_sidecar(&self, id: &str) -> PathBuf {
+        self.dir.join("blobs").join(&id[..2]).join(format!("{id}.json"))
+    }
+
+    fn job_sidecar(&self, id: &str) -> PathBuf {
+        self.dir.join("jobs").join(format!("{id}.json"))
+    }
+
+    /// Fills an empty database from the sidecar files; unreadable ones are
+    /// skipped with a warning.
+    fn load_sidecars(&self) -> Result<(), StoreError> {
+        let mut files: Vec<(TableDefinition<&str, &[u8]>, PathBuf)> = Vec::new();
+        for sub in std::fs::read_dir(self.dir.join("blobs"))? {
+            let sub = sub?.path();
+            if sub.is_dir() {
+                for f in std::fs::read_dir(&sub)? {
+                    files.push((ASSETS, f?.path()));
+                }
+            }
+        }
+        for f in std::fs::read_dir(self.dir.join("jobs"))? {
+            files.push((JOBS, f?.path()));
+        }
+        let (mut assets, mut jobs) = (0usize, 0usize);
+        let w = self.db.begin_write()?;
         {
-            w.open_table(ASSETS)?;
-            w.open_table(JOBS)?;
+            for (table, f) in files {
+                let Some(id) = f.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_suffix(".json")) else {
+                    continue;
+                };
+                if !is_id(id) {
+                    continue;
+                }
+                let bytes = match std::fs::read(&f) {
+                    Ok(b) if serde_json::from_slice::<serde_json::Value>(&b).is_ok() => b,
+                    _ => {
+                        tracing::warn!(file = %f.display(), "skipping an unreadable sidecar record");
+                        continue;
+                    }
+                };
+                w.open_table(table)?.insert(id, bytes.as_slice())?;
+                if table.name() == ASSETS.name() { assets += 1 } else { jobs += 1 }
+            }
         }
         w.commit()?;
-        Ok(Store { dir: dir.to_path_buf(), db, damaged: Mutex::new(BTreeMap::new()) })
+        tracing::warn!(assets, jobs, "rebuilt the metadata database from sidecar records");
+        Ok(())
+    }
+
+    /// Writes the sidecar of every record that has none (a store made by a
+    /// build without them).
+    fn write_missing_sidecars(&self) -> Result<(), StoreError> {
+        let r = self.db.begin_read()?;
+        for (table, path) in [(ASSETS, 0), (JOBS, 1)] {
+            let t = r.open_table(table)?;
+            for e in t.iter()? {
+                let (k, v) = e?;
+                let id = k.value();
+                if !is_id(id) {
+                    continue;
+                }
+                let p = if path == 0 { self.asset_sidecar(id) } else { self.job_sidecar(id) };
+                if !p.exists() {
+                    write_durably(&p, v.value())?;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The data directory.
@@ -426,9 +543,14 @@ impl Store {
         self.all_json(JOBS)
     }
 
+    /// Writes a record: its sidecar first (module docs), then the database.
     fn put_json<T: Serialize>(&self, table: TableDefinition<&str, &[u8]>, key: &str, v: &T) -> Result<(), StoreError> {
         let bytes =
             serde_json::to_vec(v).map_err(|e| StoreError::Record { key: key.into(), message: e.to_string() })?;
+        if is_id(key) {
+            let side = if table.name() == ASSETS.name() { self.asset_sidecar(key) } else { self.job_sidecar(key) };
+            write_durably(&side, &bytes)?;
+        }
         let w = self.db.begin_write()?;
         {
             let mut t = w.open_table(table)?;
@@ -537,6 +659,29 @@ mod tests {
         let s = Store::open(dir.path()).unwrap();
         assert!(s.asset(&a.id).unwrap().is_some(), "records survive reopening");
         assert!(s.asset("../../etc/passwd").unwrap().is_none());
+    }
+
+    #[test]
+    fn records_have_sidecars_and_a_lost_database_is_rebuilt_from_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        let a = s.put(AssetKind::Mesh, b"v 0 0 0\n", "a.obj", serde_json::json!({"import": {"scale": 2}})).unwrap();
+        let job = "ab".repeat(32);
+        s.put_job(&job, &serde_json::json!({"state": "running"})).unwrap();
+        assert!(s.asset_sidecar(&a.id).exists() && s.job_sidecar(&job).exists());
+        // A store from a build without sidecars gets them at open.
+        std::fs::remove_file(s.asset_sidecar(&a.id)).unwrap();
+        drop(s);
+        let s = Store::open(dir.path()).unwrap();
+        assert!(s.rebuilt().is_none());
+        assert!(s.asset_sidecar(&a.id).exists());
+        drop(s);
+        // Garbage where the database was: rebuilt, records as they were.
+        std::fs::write(dir.path().join("meta.redb"), b"not a database").unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        assert!(s.rebuilt().is_some());
+        assert_eq!(s.asset(&a.id).unwrap().unwrap(), a);
+        assert_eq!(s.job::<serde_json::Value>(&job).unwrap().unwrap()["state"], "running");
     }
 
     #[test]
