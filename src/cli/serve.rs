@@ -74,6 +74,28 @@ pub struct Args {
     /// /readyz, and answer 409 checksum_mismatch until repaired.
     #[arg(long, default_value_t = 64)]
     pub scrub_mib_s: u64,
+    /// Jobs queued or running at once from one client address (one more
+    /// is answered 429 job_quota).
+    #[arg(long, default_value_t = 16)]
+    pub jobs_per_client: usize,
+    /// Open connections at most (one more is answered 503 and closed).
+    #[arg(long, default_value_t = 1024)]
+    pub max_connections: usize,
+    /// Open connections at most from one client address (one more is
+    /// answered 429 and closed).
+    #[arg(long, default_value_t = 128)]
+    pub max_connections_per_client: usize,
+    /// Longest time a client may take to send a request's headers, and to
+    /// idle between requests on a kept-alive connection, seconds.
+    #[arg(long, default_value_t = 10)]
+    pub header_timeout_s: u64,
+    /// On SIGTERM or Ctrl-C, how long open requests may take to finish,
+    /// seconds; event and frame streams end at once. The process then
+    /// stops the job workers (running jobs checkpoint and resume at the
+    /// next start) and exits: within this plus 12 seconds in all (32 s at
+    /// the default, below the 90 s grace period deploy/ gives).
+    #[arg(long, default_value_t = 20)]
+    pub drain_timeout_s: u64,
     /// Threads of the precompute and render pool (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -213,6 +235,11 @@ pub fn run(a: Args) -> Result<()> {
     config.cors_origin = a.cors_origin.clone();
     config.request_timeout = Duration::from_secs(a.request_timeout_s.max(1));
     config.scrub_bytes_per_second = a.scrub_mib_s << 20;
+    config.max_jobs_per_client = a.jobs_per_client.max(1);
+    config.max_connections = a.max_connections.max(1);
+    config.max_connections_per_client = a.max_connections_per_client.max(1);
+    config.header_timeout = Duration::from_secs(a.header_timeout_s.max(1));
+    config.drain_timeout = Duration::from_secs(a.drain_timeout_s);
     let service = Service::start(config).with_context(|| format!("opening the data directory {}", a.data.display()))?;
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the async runtime")?;
     rt.block_on(async move {
@@ -230,8 +257,12 @@ pub fn run(a: Args) -> Result<()> {
         }
         srtf::service::serve(listener, service, shutdown_signal()).await.context("serving")?;
         tracing::info!("stopped");
-        Ok(())
-    })
+        Ok::<(), anyhow::Error>(())
+    })?;
+    // Blocking work still running (a job unit past its cancel check, a
+    // blob hash) gets 2 s more; the process exit ends it.
+    rt.shutdown_timeout(Duration::from_secs(2));
+    Ok(())
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

@@ -554,6 +554,12 @@ fn submitted(s: &AppState, r: Result<Submitted, SubmitError>) -> ApiResult {
             format!("the job queue is full ({n} jobs waiting); retry later"),
         )
         .retry_after(5)),
+        Err(SubmitError::Quota(n)) => Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            "job_quota",
+            format!("this client has {n} jobs queued or running, as many as one client may; retry when one has ended"),
+        )
+        .retry_after(5)),
         Err(SubmitError::ShuttingDown) => {
             Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "shutting_down", "the service is shutting down")
                 .retry_after(5))
@@ -582,7 +588,21 @@ fn check_material_settings(s: &AppState, t: &crate::transport::Settings) -> ApiR
     Ok(())
 }
 
-async fn post_material(State(s): State<S>, headers: HeaderMap, b: Result<Bytes, BytesRejection>) -> ApiResult {
+/// The client address of a request (the accept loop records it; absent
+/// when the router is driven without one, as in unit tests).
+type Client = Option<axum::Extension<axum::extract::ConnectInfo<std::net::SocketAddr>>>;
+
+fn client_ip(c: &Client) -> Option<std::net::IpAddr> {
+    c.as_ref().map(|axum::Extension(axum::extract::ConnectInfo(a))| a.ip())
+}
+
+async fn post_material(
+    State(s): State<S>,
+    client: Client,
+    headers: HeaderMap,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let client = client_ip(&client);
     let b = body(b)?;
     blocking(move || {
         let m = json_object(&headers, &b)?;
@@ -602,12 +622,18 @@ async fn post_material(State(s): State<S>, headers: HeaderMap, b: Result<Bytes, 
         }
         check_material_settings(&s, &t)?;
         let name = str_field(&m, "name")?.map_or_else(|| format!("material of {}", vrec.name), str::to_string);
-        submitted(&s, s.jobs.submit(JobSpec::Material { volume: vrec.id, settings: t }, &name))
+        submitted(&s, s.jobs.submit_as(JobSpec::Material { volume: vrec.id, settings: t }, &name, client))
     })
     .await
 }
 
-async fn post_object(State(s): State<S>, headers: HeaderMap, b: Result<Bytes, BytesRejection>) -> ApiResult {
+async fn post_object(
+    State(s): State<S>,
+    client: Client,
+    headers: HeaderMap,
+    b: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let client = client_ip(&client);
     let b = body(b)?;
     blocking(move || {
         let m = json_object(&headers, &b)?;
@@ -661,7 +687,7 @@ async fn post_object(State(s): State<S>, headers: HeaderMap, b: Result<Bytes, By
             (None, MeshSource::Builtin(b)) => b.clone(),
             (None, MeshSource::Asset(id)) => s.store.asset(id)?.map_or_else(|| "object".into(), |r| r.name),
         };
-        submitted(&s, s.jobs.submit(JobSpec::Object { mesh, material, core, settings: st }, &name))
+        submitted(&s, s.jobs.submit_as(JobSpec::Object { mesh, material, core, settings: st }, &name, client))
     })
     .await
 }
@@ -704,6 +730,11 @@ async fn job_events(
         loop {
             if last.is_some() {
                 tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+            // Shutdown ends the stream within one poll, so that an open
+            // stream on a queued job does not hold the drain.
+            if !s.ready.load(std::sync::atomic::Ordering::Relaxed) {
+                return None;
             }
             let view: Option<JobView> = s.jobs.get(&id).ok().flatten();
             let Some(view) = view else {

@@ -177,6 +177,9 @@ pub struct JobsConfig {
     pub workers: usize,
     /// Most jobs waiting at once; a submission beyond gets 429.
     pub queue_capacity: usize,
+    /// Most jobs queued or running at once from one client address; a
+    /// submission beyond gets 429 (so one client cannot fill the queue).
+    pub per_client: usize,
 }
 
 /// Why a submission was refused.
@@ -185,6 +188,9 @@ pub enum SubmitError {
     /// The queue is full.
     #[error("the job queue is full ({0} jobs waiting)")]
     Full(usize),
+    /// The client has as many jobs queued or running as it may.
+    #[error("this client has {0} jobs queued or running, its quota")]
+    Quota(usize),
     /// The service is shutting down.
     #[error("the service is shutting down")]
     ShuttingDown,
@@ -242,6 +248,9 @@ struct Inner {
     shutdown: AtomicBool,
     /// Serialises submissions and cancels (read-modify-write of records).
     submit_lock: Mutex<()>,
+    /// Who submitted each job that may still be queued or running (for the
+    /// per-client quota; in memory only, pruned as jobs end).
+    owners: Mutex<HashMap<String, std::net::IpAddr>>,
 }
 
 /// The job system: cheap to clone.
@@ -263,6 +272,7 @@ impl Jobs {
             live: Mutex::new(HashMap::new()),
             shutdown: AtomicBool::new(false),
             submit_lock: Mutex::new(()),
+            owners: Mutex::new(HashMap::new()),
         });
         let jobs = Jobs { inner: inner.clone(), handles: Arc::new(Mutex::new(Vec::new())) };
         jobs.recover()?;
@@ -324,6 +334,17 @@ impl Jobs {
     /// result; a queued or running one is returned as is; a new, failed or
     /// cancelled one is queued.
     pub fn submit(&self, spec: JobSpec, name: &str) -> Result<Submitted, SubmitError> {
+        self.submit_as(spec, name, None)
+    }
+
+    /// [`Jobs::submit`] on behalf of the client at `client`, held to
+    /// [`JobsConfig::per_client`] jobs queued or running at once.
+    pub fn submit_as(
+        &self,
+        spec: JobSpec,
+        name: &str,
+        client: Option<std::net::IpAddr>,
+    ) -> Result<Submitted, SubmitError> {
         if self.inner.shutdown.load(Ordering::Relaxed) {
             return Err(SubmitError::ShuttingDown);
         }
@@ -343,6 +364,17 @@ impl Jobs {
         if q.len() >= self.inner.config.queue_capacity {
             return Err(SubmitError::Full(q.len()));
         }
+        let mut owners = self.inner.owners.lock().unwrap();
+        if let Some(ip) = client {
+            let live = self.inner.live.lock().unwrap();
+            owners.retain(|job, _| q.contains(job) || live.contains_key(job));
+            let mine = owners.values().filter(|&&o| o == ip).count();
+            if mine >= self.inner.config.per_client.max(1) {
+                return Err(SubmitError::Quota(mine));
+            }
+            owners.insert(id.clone(), ip);
+        }
+        drop(owners);
         let prev = s.job::<JobRecord>(&id)?;
         let rec = JobRecord {
             id: id.clone(),

@@ -61,6 +61,7 @@ struct Series {
     renderer: String,
     stream_dropped: u64,
     frames_abandoned: u64,
+    connections_refused: u64,
 }
 
 /// The service's metrics.
@@ -131,6 +132,11 @@ impl Metrics {
         self.series.lock().unwrap().stream_dropped += n;
     }
 
+    /// Counts connections refused by the connection caps.
+    pub fn connection_refused(&self) {
+        self.series.lock().unwrap().connections_refused += 1;
+    }
+
     /// Counts frames skipped because their request went away before they were rendered.
     pub fn frame_abandoned(&self) {
         self.series.lock().unwrap().frames_abandoned += 1;
@@ -182,6 +188,11 @@ impl Metrics {
         o.push_str("# HELP srtf_frames_abandoned_total Frames skipped: their request went away first.\n");
         o.push_str("# TYPE srtf_frames_abandoned_total counter\n");
         let _ = writeln!(o, "srtf_frames_abandoned_total {}", s.frames_abandoned);
+        o.push_str(
+            "# HELP srtf_connections_refused_total Connections refused by the connection caps (total, per client).\n",
+        );
+        o.push_str("# TYPE srtf_connections_refused_total counter\n");
+        let _ = writeln!(o, "srtf_connections_refused_total {}", s.connections_refused);
         o.push_str("# HELP srtf_http_requests_total HTTP requests, by method, route and status.\n");
         o.push_str("# TYPE srtf_http_requests_total counter\n");
         for ((m, r, st), n) in &s.requests {

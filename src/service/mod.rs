@@ -182,6 +182,20 @@ pub struct Config {
     /// bytes per second (0: no scrub); damaged assets are reported in their
     /// records and `/readyz` ([`store::Store::scrub`]).
     pub scrub_bytes_per_second: u64,
+    /// Jobs queued or running at once from one client address (429
+    /// `job_quota` beyond).
+    pub max_jobs_per_client: usize,
+    /// Open connections at most; one more is answered 503 and closed.
+    pub max_connections: usize,
+    /// Open connections at most from one client address; one more is
+    /// answered 429 and closed.
+    pub max_connections_per_client: usize,
+    /// Longest time a client may take to send a request's headers, and
+    /// longest idle time between requests on a kept-alive connection.
+    pub header_timeout: Duration,
+    /// At shutdown, how long open requests may take to finish before their
+    /// connections are closed (event and frame streams end at once).
+    pub drain_timeout: Duration,
 }
 
 impl Config {
@@ -210,6 +224,11 @@ impl Config {
             cors_origin: None,
             request_timeout: Duration::from_secs(120),
             scrub_bytes_per_second: 64 << 20,
+            max_jobs_per_client: 16,
+            max_connections: 1024,
+            max_connections_per_client: 128,
+            header_timeout: Duration::from_secs(10),
+            drain_timeout: Duration::from_secs(20),
         }
     }
 }
@@ -238,6 +257,8 @@ pub struct AppState {
     pub scrub: std::sync::Mutex<Option<store::ScrubReport>>,
     /// Set at shutdown: the scrub stops.
     stopping: Arc<AtomicBool>,
+    /// Becomes true when shutdown begins: event and frame streams end.
+    pub closing: tokio::sync::watch::Sender<bool>,
     /// Request ids.
     next_request: AtomicU64,
 }
@@ -290,7 +311,11 @@ impl Service {
         metrics.set_gpu(&renderer.describe(), budget);
         let jobs = Jobs::start(
             store.clone(),
-            JobsConfig { workers: config.workers, queue_capacity: config.queue_capacity },
+            JobsConfig {
+                workers: config.workers,
+                queue_capacity: config.queue_capacity,
+                per_client: config.max_jobs_per_client,
+            },
             metrics.clone(),
         )?;
         let state = Arc::new(AppState {
@@ -305,6 +330,7 @@ impl Service {
             ready: AtomicBool::new(true),
             scrub: std::sync::Mutex::new(None),
             stopping: Arc::new(AtomicBool::new(false)),
+            closing: tokio::sync::watch::channel(false).0,
             next_request: AtomicU64::new(1),
         });
         let rate = state.config.scrub_bytes_per_second;
@@ -331,6 +357,13 @@ impl Service {
                 .map_err(store::StoreError::Io)?;
         }
         Ok(Service { state })
+    }
+
+    /// Begins shutdown: not ready any more, and the event and frame streams
+    /// end ([`AppState::closing`]).
+    pub fn begin_close(&self) {
+        self.state.ready.store(false, Ordering::Relaxed);
+        self.state.closing.send_replace(true);
     }
 
     /// Stops the workers (running jobs stay queued for the next start).
@@ -397,31 +430,161 @@ async fn observe(State(s): State<Arc<AppState>>, req: Request, next: Next) -> Re
     resp.into_response()
 }
 
-/// Serves `service` on `listener` until `shutdown` resolves, then stops
-/// accepting, lets open requests finish and stops the workers.
+/// Serves `service` on `listener` until `shutdown` resolves; then stops
+/// accepting, ends the event and frame streams, lets open requests finish
+/// for at most [`Config::drain_timeout`], closes what is left and stops the
+/// workers.
+///
+/// The accept loop is the service's own (axum::serve has neither of its
+/// limits): HTTP/1 connections with a header-read timeout that also bounds
+/// idle keep-alive ([`Config::header_timeout`]), at most
+/// [`Config::max_connections`] open (503 beyond) and
+/// [`Config::max_connections_per_client`] from one address (429 beyond),
+/// each refused with a short response and closed, so a flood of half-sent
+/// requests cannot take every file descriptor. TCP_NODELAY is set on every
+/// connection: a stream's frame is a small header message and then its
+/// image, and with Nagle's algorithm the image waits for the client's
+/// delayed ACK of the header (about 40 ms on Linux).
 pub async fn serve(
     listener: tokio::net::TcpListener,
     service: Service,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    use axum::serve::ListenerExt;
+    use hyper_util::rt::{TokioIo, TokioTimer};
+    use tower::ServiceExt;
     let router = app(&service);
     let st = service.state.clone();
-    // No Nagle: a stream's frame is a small header message and then its
-    // image, and with Nagle's algorithm the image waits for the client's
-    // delayed ACK of the header (about 40 ms on Linux).
-    let listener = listener.tap_io(|tcp| {
+    let cfg = &st.config;
+    let (max_open, max_per_client) = (cfg.max_connections.max(1), cfg.max_connections_per_client.max(1));
+    let per_client: Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>> = Arc::default();
+    let open = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let mut conns = tokio::task::JoinSet::new();
+    let mut closing = st.closing.subscribe();
+    tokio::pin!(shutdown);
+    loop {
+        let (tcp, peer) = tokio::select! {
+            r = listener.accept() => match r {
+                Ok(x) => x,
+                Err(e) => {
+                    // Out of descriptors or a connection reset before
+                    // accept: wait a little rather than spin.
+                    tracing::warn!(error = %e, "accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            _ = &mut shutdown => break,
+            // Reap finished connection tasks so the set stays small.
+            Some(_) = conns.join_next(), if !conns.is_empty() => continue,
+        };
         if let Err(e) = tcp.set_nodelay(true) {
             tracing::debug!("TCP_NODELAY on an accepted connection: {e}");
         }
-    });
-    let result = axum::serve(listener, router)
-        .with_graceful_shutdown(async move {
-            shutdown.await;
-            st.ready.store(false, Ordering::Relaxed);
-        })
-        .await;
+        let ip = peer.ip();
+        let refused = {
+            let mut m = per_client.lock().unwrap();
+            let n = m.entry(ip).or_insert(0);
+            if open.load(Ordering::Relaxed) >= max_open {
+                Some(("503 Service Unavailable", "too many open connections"))
+            } else if *n >= max_per_client {
+                Some(("429 Too Many Requests", "too many open connections from this address"))
+            } else {
+                *n += 1;
+                open.fetch_add(1, Ordering::Relaxed);
+                None
+            }
+        };
+        if let Some((status, why)) = refused {
+            st.metrics.connection_refused();
+            tokio::spawn(refuse(tcp, status, why));
+            continue;
+        }
+        let slot = ConnectionSlot { ip, open: open.clone(), per_client: per_client.clone() };
+        let svc = router.clone().map_request(move |mut req: axum::http::Request<hyper::body::Incoming>| {
+            req.extensions_mut().insert(axum::extract::ConnectInfo(peer));
+            req.map(axum::body::Body::new)
+        });
+        let svc = hyper_util::service::TowerToHyperService::new(svc);
+        let header_timeout = cfg.header_timeout;
+        let mut closing = st.closing.subscribe();
+        conns.spawn(async move {
+            let _slot = slot;
+            let conn = hyper::server::conn::http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(header_timeout)
+                .serve_connection(TokioIo::new(tcp), svc)
+                .with_upgrades();
+            tokio::pin!(conn);
+            loop {
+                tokio::select! {
+                    r = conn.as_mut() => {
+                        if let Err(e) = r {
+                            tracing::debug!(error = %e, "connection ended with an error");
+                        }
+                        break;
+                    }
+                    _ = closing.wait_for(|c| *c) => conn.as_mut().graceful_shutdown(),
+                }
+            }
+        });
+    }
+    drop(listener);
+    service.begin_close();
+    let _ = closing.wait_for(|c| *c).await;
+    let drain = st.config.drain_timeout;
+    let left = tokio::time::timeout(drain, async { while conns.join_next().await.is_some() {} }).await;
+    if left.is_err() {
+        tracing::warn!(open = conns.len(), ?drain, "connections still open after the drain time: closing them");
+        conns.shutdown().await;
+    }
     let s = service.clone();
-    let _ = tokio::task::spawn_blocking(move || s.shutdown()).await;
-    result
+    let workers = tokio::task::spawn_blocking(move || s.shutdown());
+    if tokio::time::timeout(WORKER_STOP, workers).await.is_err() {
+        // A running unit ignored its cancel flag this long: it resumes from
+        // its last checkpoint at the next start, so stopping loses nothing.
+        tracing::warn!(?WORKER_STOP, "the job workers did not stop in time; leaving them to the process exit");
+    }
+    Ok(())
+}
+
+/// How long [`serve`] waits for the job workers to checkpoint and stop.
+/// Shutdown takes at most [`Config::drain_timeout`] plus this.
+pub const WORKER_STOP: Duration = Duration::from_secs(10);
+
+/// One admitted connection's place in the caps; released on drop.
+struct ConnectionSlot {
+    ip: std::net::IpAddr,
+    open: Arc<std::sync::atomic::AtomicUsize>,
+    per_client: Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>,
+}
+
+impl Drop for ConnectionSlot {
+    fn drop(&mut self) {
+        self.open.fetch_sub(1, Ordering::Relaxed);
+        let mut m = self.per_client.lock().unwrap();
+        if let Some(n) = m.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                m.remove(&self.ip);
+            }
+        }
+    }
+}
+
+/// Answers a refused connection with `status` and a problem body, then
+/// closes it (within a second, whatever the client does).
+async fn refuse(mut tcp: tokio::net::TcpStream, status: &str, why: &str) {
+    use tokio::io::AsyncWriteExt;
+    let code = if status.starts_with("429") { "too_many_connections" } else { "busy" };
+    let body = serde_json::json!({"status": status[..3].parse::<u16>().unwrap_or(503), "code": code, "detail": why})
+        .to_string();
+    let msg = format!(
+        "HTTP/1.1 {status}\r\ncontent-type: application/problem+json\r\nretry-after: 1\r\nconnection: close\r\ncontent-length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    let _ = tokio::time::timeout(Duration::from_secs(1), async {
+        let _ = tcp.write_all(msg.as_bytes()).await;
+        let _ = tcp.shutdown().await;
+    })
+    .await;
 }

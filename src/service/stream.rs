@@ -163,6 +163,7 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
     // Requests dropped that no answer has reported yet: the next frame's
     // header adds them to its own `dropped`.
     let mut carry = 0u64;
+    let mut closing = s.closing.subscribe();
     'frames: loop {
         // Start what was asked for, while a device is free.
         let (mut gone, mut stopping) = (false, false);
@@ -189,7 +190,11 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
             if stopping {
                 break;
             }
-            wake.notified().await;
+            // Idle: wait for a request, or for shutdown.
+            tokio::select! {
+                _ = wake.notified() => {}
+                _ = closing.wait_for(|c| *c) => {}
+            }
             continue;
         };
         // Wait for the oldest frame, or for a request or a render's end.
@@ -241,6 +246,13 @@ async fn run(s: Arc<AppState>, socket: WebSocket) {
     }
     for f in in_flight {
         f.task.abort();
+    }
+    if !s.ready.load(Ordering::Relaxed) {
+        // Shutdown: say so (1001, going away), so the client can reconnect
+        // elsewhere instead of waiting on a silent socket.
+        let close =
+            axum::extract::ws::CloseFrame { code: axum::extract::ws::close_code::AWAY, reason: "shutting down".into() };
+        let _ = tokio::time::timeout(Duration::from_secs(1), tx.send(Message::Close(Some(close)))).await;
     }
     reader.abort();
     tracing::debug!(unreported_drops = carry, "stream closed");
