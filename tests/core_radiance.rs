@@ -359,7 +359,10 @@ fn an_absorber_core_gives_a_shell_only_object() {
     assert!(b.core_radiance.iter().any(|&x| x > 0.0));
     assert_eq!(a.transfer, b.transfer);
     let (back, _) = ObjectAsset::decode(&a.encode()).unwrap();
-    assert_eq!(back.header, a.header);
+    // As stored: everything but the wall times (not content).
+    let mut stored = a.header.clone();
+    (stored.stats.core_seconds, stored.stats.transfer_seconds) = (0.0, 0.0);
+    assert_eq!(back.header, stored);
     assert_eq!(back.core_radiance, a.core_radiance);
     let json = String::from_utf8_lossy(&a.encode()).into_owned();
     assert!(json.contains("\"core\":null"), "the header says the core is the absorber");
