@@ -42,6 +42,8 @@ enum BenchCommand {
     Serve(cli::bench_serve::Args),
     /// The model end to end against the reference on a suite of volumes and view/light pairs.
     Accuracy(cli::bench_accuracy::Args),
+    /// The core's exitance on a sphere under an empty shell against an exact light tracer, per SH band count.
+    Exitance(cli::bench_exitance::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -67,5 +69,6 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Render(a)) => cli::bench_render::run(a),
         Command::Bench(BenchCommand::Serve(a)) => cli::bench_serve::run(a),
         Command::Bench(BenchCommand::Accuracy(a)) => cli::bench_accuracy::run(a),
+        Command::Bench(BenchCommand::Exitance(a)) => cli::bench_exitance::run(a),
     }
 }

@@ -173,3 +173,31 @@ fn an_open_mesh_keeps_the_split_kernel_and_says_so() {
     assert_eq!(w.coeffs, s.coeffs);
     assert!(w.coeffs.iter().any(|&x| x > 0.0));
 }
+
+/// The exact sphere exitance of `srtf bench exitance` conserves energy: in
+/// a white sphere every photon that scatters leaves it again, so the flux
+/// tallied over all bins plus the flux that crosses without a collision
+/// (by quadrature) is all that entered, `pi R^2` per unit `E_perp`, within
+/// 4 standard errors (the per-bin errors added in quadrature, which
+/// overstates the total's: each photon lands in one bin); and an absorbing
+/// sphere is brighter on its lit side than on its far side.
+#[test]
+fn the_exact_sphere_exitance_conserves_energy() {
+    use srtf::accuracy::exitance::{exact, unscattered_flux};
+    let r = 3.0;
+    let bins = 24;
+    let area = 4.0 * std::f64::consts::PI * r * r / bins as f64;
+    let core = HomogeneousCore { sigma_s: [0.5, 1.0, 2.0], sigma_a: [0.0; 3], g: 0.6 };
+    let (m, se) = exact(&core, r, bins, 200_000, 3);
+    for c in 0..3 {
+        let total: f64 = m.iter().map(|b| b[c] * area).sum();
+        let err = se.iter().map(|b| (b[c] * area).powi(2)).sum::<f64>().sqrt();
+        let want = std::f64::consts::PI * r * r - unscattered_flux(r, core.sigma_t()[c]);
+        eprintln!("channel {c}: tallied {total:.4} + unscattered = {want:.4} expected, SE {err:.4}");
+        assert!((total - want).abs() < 4.0 * err, "channel {c}: {total} vs {want} (SE {err})");
+        assert!(err < 0.01 * want, "the check must be tight: SE {err} of {want}");
+    }
+    let absorbing = HomogeneousCore { sigma_s: [1.0; 3], sigma_a: [0.1; 3], g: 0.0 };
+    let (m, _) = exact(&absorbing, r, bins, 50_000, 4);
+    assert!(m[0][0] > 3.0 * m[bins - 1][0], "lit {} far {}", m[0][0], m[bins - 1][0]);
+}

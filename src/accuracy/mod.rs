@@ -18,6 +18,7 @@
 //! tuned preset except `jade` and `skin`, which are in the suite so that a
 //! figure measured on them can be set beside the others.
 
+pub mod exitance;
 pub mod report;
 
 use crate::compress::{Compressed, Options, compress};

@@ -1,6 +1,7 @@
 //! Subcommands of the `srtf` binary.
 pub mod bench;
 pub mod bench_accuracy;
+pub mod bench_exitance;
 pub mod bench_object;
 pub mod bench_render;
 pub mod bench_serve;
