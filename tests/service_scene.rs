@@ -59,8 +59,10 @@ async fn scene_documents_render_as_the_equivalent_query() {
         .unwrap();
     let env: Value = r.json().await.unwrap();
     let env = env["id"].as_str().unwrap().to_string();
+    // No `lights` at all: environment mode needs none (as the OpenAPI
+    // document says; before, the server demanded the field).
     let doc = json!({
-        "version": 1, "lights": [], "mode": "environment",
+        "version": 1, "mode": "environment",
         "environment": {"id": env, "yaw_deg": 30.0, "scale": 2.0},
         "camera": {"type": "orthographic", "direction": [0.0, 0.0, 1.0]},
         "image": {"width": 64, "height": 48}
@@ -99,6 +101,7 @@ async fn scene_documents_render_as_the_equivalent_query() {
         (with("object", json!({"type": "builtin", "shape": "torus"})), 422, "invalid_field", Some("object")),
         (without("image"), 422, "invalid_scene", Some("image")),
         (without("version"), 422, "invalid_scene", Some("version")),
+        (without("lights"), 422, "invalid_scene", Some("lights")),
         (
             with("lights", json!([{"type": "directional", "direction": [0, 0, 0], "irradiance": [1, 1, 1]}])),
             422,

@@ -172,7 +172,9 @@ pub struct Scene {
     /// The object the material covers.
     pub object: ObjectSpec,
     /// Directional lights (world frame) and, for the slab, at most one
-    /// `diffuse_below`; at least one in local mode, not used in environment mode.
+    /// `diffuse_below`; at least one in local mode, not used in environment
+    /// mode (where the field may be left out).
+    #[serde(default)]
     pub lights: Vec<LightSpec>,
     /// The camera.
     pub camera: CameraSpec,

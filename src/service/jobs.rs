@@ -437,6 +437,7 @@ impl Jobs {
                 self.inner.metrics.set_queue_depth(q.len());
                 // A worker may have just taken it: it re-reads the record and skips it.
                 j.state = JobState::Cancelled;
+                j.error = None;
                 j.finished = Some(now_rfc3339());
                 s.put_job(id, &j)?;
                 self.inner.metrics.job_ended(&j.kind, "cancelled", None);
@@ -545,6 +546,8 @@ fn run_one(inner: &Inner, id: &str) -> Result<(), StoreError> {
         }
         Err(work::WorkError::Cancelled) => {
             j.state = JobState::Cancelled;
+            // A note from an earlier attempt (an interruption) is not why it ended.
+            j.error = None;
             let _ = std::fs::remove_dir_all(&ckpt);
             "cancelled"
         }

@@ -312,7 +312,17 @@ async fn render_one(s: &Arc<AppState>, v: &Value) -> Result<(Value, super::frame
     let m = v.as_object().ok_or_else(|| ApiError::bad_request("malformed_json", "a view request is a JSON object"))?;
     let id = match m.get("object") {
         Some(Value::String(id)) if is_id(id) => id.clone(),
-        _ => return Err(ApiError::bad_request("missing_field", "object (an object id) is required").field("object")),
+        None | Some(Value::Null) => {
+            return Err(ApiError::bad_request("missing_field", "object (an object id) is required").field("object"));
+        }
+        Some(other) => {
+            let shown: String = other.to_string().chars().take(80).collect();
+            return Err(ApiError::invalid(
+                "invalid_field",
+                format!("object: {shown} is not an object id (64 lowercase hex digits)"),
+            )
+            .field("object"));
+        }
     };
     match s.store.asset(&id)? {
         Some(r) if r.kind == AssetKind::Object => {}
