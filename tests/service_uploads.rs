@@ -191,3 +191,42 @@ async fn every_upload_format_is_accepted_and_stored_once() {
     assert_ne!(e["id"], e2["id"]);
     srv.stop().await;
 }
+
+/// An upload whose request times out (503 `timeout`) stores nothing,
+/// though its import runs on (before: the mesh was stored after the 503, so
+/// a retry met a copy the client had been told was not made).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_upload_that_outlives_its_request_stores_nothing() {
+    let obj = icosphere_obj(10.0, 6);
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |c| c.request_timeout = std::time::Duration::from_millis(20)).await;
+    let r = srv
+        .http
+        .post(srv.url("/v1/meshes?format=obj"))
+        .header("content-type", "model/obj")
+        .body(obj.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 503);
+    let p: Value = r.json().await.unwrap();
+    assert_eq!(p["code"], "timeout", "{p}");
+    // Long enough for the import to have finished in the background.
+    tokio::time::sleep(std::time::Duration::from_secs(4)).await;
+    let meshes = srv.service.state.store.assets(srtf::service::store::AssetKind::Mesh).unwrap();
+    assert!(meshes.is_empty(), "nothing is stored: {meshes:?}");
+    srv.stop().await;
+    // The same upload within the time limit is stored: the mesh is sound.
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(dir.path(), |_| {}).await;
+    let r = srv
+        .http
+        .post(srv.url("/v1/meshes?format=obj"))
+        .header("content-type", "model/obj")
+        .body(obj)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    srv.stop().await;
+}

@@ -10,6 +10,7 @@
 
 use std::convert::Infallible;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use axum::Json;
@@ -25,7 +26,7 @@ use serde_json::{Value, json};
 
 use super::AppState;
 use super::error::ApiError;
-use super::frames::blocking;
+use super::frames::{blocking, blocking_abandonable};
 use super::jobs::{CancelError, JobSpec, JobView, MeshSource, SubmitError, Submitted};
 use super::render::{Format, FrameParams, Light, Mode, Projection, normalize};
 use super::store::{AssetKind, AssetRecord, is_id};
@@ -176,8 +177,19 @@ fn reference(s: &AppState, kind: AssetKind, id: &str, field: &str) -> ApiResult<
     }
 }
 
-/// Stores an upload: 201 with the record, or 200 if the same bytes were stored before.
-fn stored(s: &AppState, kind: AssetKind, bytes: &[u8], name: &str, params: Value) -> ApiResult {
+/// Stores an upload: 201 with the record, or 200 if the same bytes were
+/// stored before; nothing when its request was `abandoned` meanwhile (it
+/// has been answered 503 `timeout` already, so a client retrying must not
+/// meet a copy it was told was not made).
+fn stored(s: &AppState, kind: AssetKind, bytes: &[u8], name: &str, params: Value, abandoned: &AtomicBool) -> ApiResult {
+    if abandoned.load(std::sync::atomic::Ordering::Relaxed) {
+        tracing::warn!(kind = kind.name(), name, "an upload outlived its request: not stored");
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "timeout",
+            "the request's time limit passed before the upload was stored; nothing was stored",
+        ));
+    }
     let (rec, existed) = s.store.put_new(kind, bytes, name, params)?;
     let status = if existed { StatusCode::OK } else { StatusCode::CREATED };
     let loc = format!("/v1/{}/{}", collection(kind), rec.id);
@@ -285,10 +297,16 @@ async fn post_volume(
 ) -> ApiResult {
     let b = body(b)?;
     let q = pairs(q)?;
-    blocking(move || volume_upload(&s, &headers, &q, &b)).await
+    blocking_abandonable(move |abandoned| volume_upload(&s, &headers, &q, &b, abandoned)).await
 }
 
-fn volume_upload(s: &AppState, headers: &HeaderMap, q: &[(String, String)], b: &[u8]) -> ApiResult {
+fn volume_upload(
+    s: &AppState,
+    headers: &HeaderMap,
+    q: &[(String, String)],
+    b: &[u8],
+    abandoned: &AtomicBool,
+) -> ApiResult {
     use crate::volume::{format, mitsuba, presets};
     let ct = content_type(headers);
     let max = s.config.max_voxels;
@@ -331,7 +349,7 @@ fn volume_upload(s: &AppState, headers: &HeaderMap, q: &[(String, String)], b: &
         let bytes = format::encode(&vol, Some(&prov));
         let name = str_field(&m, "name")?.map(str::to_string).or(name).unwrap_or_else(|| preset_name(&spec));
         let params = json!({"source": "preset", "preset": spec, "dims": vol.dims, "voxel_size_mm": vol.voxel_size});
-        return stored(s, AssetKind::Volume, &bytes, &name, params);
+        return stored(s, AssetKind::Volume, &bytes, &name, params, abandoned);
     }
     if !matches!(ct.as_deref(), None | Some("application/octet-stream")) {
         return Err(ApiError::new(
@@ -345,7 +363,7 @@ fn volume_upload(s: &AppState, headers: &HeaderMap, q: &[(String, String)], b: &
         too_big(f.volume.dims)?;
         let params = json!({"source": "srtf", "dims": f.volume.dims, "voxel_size_mm": f.volume.voxel_size,
             "provenance": f.provenance});
-        return stored(s, AssetKind::Volume, b, name.as_deref().unwrap_or("volume"), params);
+        return stored(s, AssetKind::Volume, b, name.as_deref().unwrap_or("volume"), params, abandoned);
     }
     if b.starts_with(b"VOL") {
         let g = mitsuba::read_grid(b).map_err(|e| ApiError::invalid(mitsuba_code(&e), e.to_string()))?;
@@ -363,7 +381,7 @@ fn volume_upload(s: &AppState, headers: &HeaderMap, q: &[(String, String)], b: &
         let prov = json!({"mitsuba": {"albedo": al, "g": mitsuba_opts.g, "density_scale": mitsuba_opts.density_scale}});
         let bytes = format::encode(&vol, Some(&prov.to_string()));
         let params = json!({"source": "mitsuba", "dims": vol.dims, "voxel_size_mm": vol.voxel_size, "import": prov});
-        return stored(s, AssetKind::Volume, &bytes, name.as_deref().unwrap_or("mitsuba volume"), params);
+        return stored(s, AssetKind::Volume, &bytes, name.as_deref().unwrap_or("mitsuba volume"), params, abandoned);
     }
     Err(ApiError::invalid("unrecognized_format", "neither an srtf volume (SRTF VOL) nor a Mitsuba .vol grid (VOL)"))
 }
@@ -409,10 +427,16 @@ async fn post_mesh(
 ) -> ApiResult {
     let b = body(b)?;
     let q = pairs(q)?;
-    blocking(move || mesh_upload(&s, &headers, &q, &b)).await
+    blocking_abandonable(move |abandoned| mesh_upload(&s, &headers, &q, &b, abandoned)).await
 }
 
-fn mesh_upload(s: &AppState, headers: &HeaderMap, q: &[(String, String)], b: &[u8]) -> ApiResult {
+fn mesh_upload(
+    s: &AppState,
+    headers: &HeaderMap,
+    q: &[(String, String)],
+    b: &[u8],
+    abandoned: &AtomicBool,
+) -> ApiResult {
     use crate::mesh::{Format as MF, ImportOptions, MeshError};
     let mut format = match content_type(headers).as_deref() {
         None | Some("application/octet-stream") | Some("text/plain") => None,
@@ -479,7 +503,7 @@ fn mesh_upload(s: &AppState, headers: &HeaderMap, q: &[(String, String)], b: &[u
         "triangles": mesh.triangles.len(),
         "report": report,
     });
-    stored(s, AssetKind::Mesh, b, &name, params)
+    stored(s, AssetKind::Mesh, b, &name, params, abandoned)
 }
 
 async fn post_environment(
@@ -490,7 +514,7 @@ async fn post_environment(
 ) -> ApiResult {
     let b = body(b)?;
     let q = pairs(q)?;
-    blocking(move || {
+    blocking_abandonable(move |abandoned| {
         match content_type(&headers).as_deref() {
             None
             | Some("application/octet-stream")
@@ -527,7 +551,7 @@ async fn post_environment(
             ApiError::invalid(code, e.to_string())
         })?;
         let params = json!({"format": fmt, "width": img.width, "height": img.height});
-        stored(&s, AssetKind::Environment, &b, &name, params)
+        stored(&s, AssetKind::Environment, &b, &name, params, abandoned)
     })
     .await
 }

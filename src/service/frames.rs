@@ -27,6 +27,30 @@ pub(crate) async fn blocking<T: Send + 'static>(
     tokio::task::spawn_blocking(f).await.map_err(ApiError::internal)?
 }
 
+/// [`blocking`] for work that ends by storing something: `f` is given a
+/// flag that is set when the request waiting for it is dropped (its time
+/// limit passed, or the client went away), so that it stores nothing for
+/// a request that has already been answered.
+pub(crate) async fn blocking_abandonable<T: Send + 'static>(
+    f: impl FnOnce(&std::sync::atomic::AtomicBool) -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    /// Sets the flag unless disarmed: dropped with the request's future.
+    struct OnDrop(Arc<AtomicBool>, bool);
+    impl Drop for OnDrop {
+        fn drop(&mut self) {
+            if !self.1 {
+                self.0.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut guard = OnDrop(flag.clone(), false);
+    let r = tokio::task::spawn_blocking(move || f(&flag)).await;
+    guard.1 = true;
+    r.map_err(ApiError::internal)?
+}
+
 /// A decoded object and its compressed material, ready to render.
 pub struct Loaded {
     /// The object.
