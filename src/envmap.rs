@@ -17,7 +17,7 @@ use std::io::Cursor;
 use glam::DMat3;
 use serde::{Deserialize, Serialize};
 
-use crate::image_io::{Image, MAX_SIDE};
+use crate::image_io::{BudgetError, DecodeBudget, Image, MAX_SIDE, decoded_bytes};
 use crate::sh::{self, Window};
 
 /// Errors reading or projecting an environment map.
@@ -49,6 +49,9 @@ pub enum EnvError {
     /// A parameter is out of range.
     #[error("environment map: {0}")]
     Parameter(String),
+    /// The decode's memory is not available ([`DecodeBudget`]).
+    #[error("environment map: {0}")]
+    Budget(#[from] BudgetError),
 }
 
 /// The file formats accepted.
@@ -76,6 +79,10 @@ impl EnvFormat {
 }
 
 /// Decodes an equirectangular environment map and checks every pixel.
+/// Each side is at most [`MAX_SIDE`] (8192: 67M pixels, 805 MB decoded);
+/// the decoded image's memory is held from [`DecodeBudget::global`] while
+/// it is decoded, read from the file's header first, so concurrent decodes
+/// wait for room (up to [`DecodeBudget::WAIT`]) instead of all running.
 pub fn decode(bytes: &[u8], format: Option<EnvFormat>) -> Result<Image, EnvError> {
     let format = format
         .or_else(|| EnvFormat::sniff(bytes))
@@ -100,6 +107,18 @@ pub fn decode(bytes: &[u8], format: Option<EnvFormat>) -> Result<Image, EnvError
 fn decode_exr(bytes: &[u8]) -> Result<Image, EnvError> {
     use exr::prelude::{ReadChannels, ReadLayers, Vec2, read};
     type Out = std::result::Result<Image, String>;
+    let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(bytes), false)
+        .map_err(|e| EnvError::Decode(format!("OpenEXR: {e}")))?;
+    let (w, h) = meta
+        .headers
+        .iter()
+        .map(|h| (h.layer_size.0, h.layer_size.1))
+        .max_by_key(|&(w, h)| w as u64 * h as u64)
+        .ok_or_else(|| EnvError::Decode("OpenEXR: no layer".into()))?;
+    if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
+        return Err(EnvError::Size { width: w, height: h });
+    }
+    let _permit = DecodeBudget::global().acquire(decoded_bytes(w, h), DecodeBudget::WAIT)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -137,13 +156,15 @@ fn decode_hdr(bytes: &[u8]) -> Result<Image, EnvError> {
     if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
         return Err(EnvError::Size { width: w, height: h });
     }
-    let mut buf = vec![0u8; dec.total_bytes() as usize];
-    dec.read_image(&mut buf).map_err(|e| EnvError::Decode(format!("Radiance HDR: {e}")))?;
-    let floats: Vec<f32> = buf.chunks_exact(4).map(|c| f32::from_ne_bytes([c[0], c[1], c[2], c[3]])).collect();
-    if floats.len() != w * h * 3 {
+    if dec.total_bytes() != decoded_bytes(w, h) {
         return Err(EnvError::Decode("Radiance HDR: unexpected pixel layout".into()));
     }
-    Ok(Image { width: w, height: h, data: floats.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() })
+    let _permit = DecodeBudget::global().acquire(decoded_bytes(w, h), DecodeBudget::WAIT)?;
+    // Decoded straight into the image's own pixels: one copy of the decode
+    // in memory, not three (bytes, floats, pixels).
+    let mut data = vec![[0f32; 3]; w * h];
+    dec.read_image(bytemuck::cast_slice_mut(&mut data)).map_err(|e| EnvError::Decode(format!("Radiance HDR: {e}")))?;
+    Ok(Image { width: w, height: h, data })
 }
 
 /// How an environment becomes an SH light vector.

@@ -20,6 +20,103 @@ use crate::Rgb;
 /// Largest accepted image side, pixels (also the scene document's limit).
 pub const MAX_SIDE: usize = 8192;
 
+/// Bytes of a decoded float RGB image of `width x height` pixels.
+pub fn decoded_bytes(width: usize, height: usize) -> u64 {
+    width as u64 * height as u64 * 12
+}
+
+/// A process-wide budget of memory for images being decoded at once: a
+/// compressed file of a few megabytes can decode to gigabytes (a
+/// run-length `.hdr` of 8192^2 pixels is 805 MB as floats), so decodes
+/// wait for room instead of all running at once ([`DecodeBudget::global`];
+/// `srtf serve --decode-budget-mib`).
+pub struct DecodeBudget {
+    state: std::sync::Mutex<(u64, u64)>,
+    freed: std::sync::Condvar,
+}
+
+/// Why a decode could not have its memory.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum BudgetError {
+    /// One decode needs more than the whole budget.
+    #[error("decoding needs {need} bytes, more than the whole decode budget of {limit} bytes")]
+    TooLarge {
+        /// Bytes asked for.
+        need: u64,
+        /// The budget.
+        limit: u64,
+    },
+    /// Other decodes held the budget for the whole wait.
+    #[error("other images are being decoded; no room for {need} bytes within {waited_s} s")]
+    Busy {
+        /// Bytes asked for.
+        need: u64,
+        /// Seconds waited.
+        waited_s: u64,
+    },
+}
+
+/// Memory held from a [`DecodeBudget`] until dropped.
+pub struct DecodePermit<'a> {
+    budget: &'a DecodeBudget,
+    bytes: u64,
+}
+
+impl Drop for DecodePermit<'_> {
+    fn drop(&mut self) {
+        self.budget.state.lock().unwrap().0 -= self.bytes;
+        self.budget.freed.notify_all();
+    }
+}
+
+impl DecodeBudget {
+    /// How long a decode waits for room.
+    pub const WAIT: std::time::Duration = std::time::Duration::from_secs(30);
+
+    /// A budget of `limit` bytes.
+    pub fn new(limit: u64) -> DecodeBudget {
+        DecodeBudget { state: std::sync::Mutex::new((0, limit)), freed: std::sync::Condvar::new() }
+    }
+
+    /// The process's budget: 1 GiB unless [`DecodeBudget::set_limit`] said otherwise.
+    pub fn global() -> &'static DecodeBudget {
+        static G: std::sync::OnceLock<DecodeBudget> = std::sync::OnceLock::new();
+        G.get_or_init(|| DecodeBudget::new(1 << 30))
+    }
+
+    /// Sets the limit, bytes (decodes holding memory keep it).
+    pub fn set_limit(&self, limit: u64) {
+        self.state.lock().unwrap().1 = limit;
+        self.freed.notify_all();
+    }
+
+    /// Holds `bytes` of the budget, waiting up to `wait` for room.
+    pub fn acquire(&self, bytes: u64, wait: std::time::Duration) -> Result<DecodePermit<'_>, BudgetError> {
+        let t0 = std::time::Instant::now();
+        let mut st = self.state.lock().unwrap();
+        loop {
+            let (used, limit) = *st;
+            if bytes > limit {
+                return Err(BudgetError::TooLarge { need: bytes, limit });
+            }
+            if used + bytes <= limit {
+                st.0 += bytes;
+                return Ok(DecodePermit { budget: self, bytes });
+            }
+            let left = wait.saturating_sub(t0.elapsed());
+            if left.is_zero() {
+                return Err(BudgetError::Busy { need: bytes, waited_s: wait.as_secs() });
+            }
+            st = self.freed.wait_timeout(st, left).unwrap().0;
+        }
+    }
+
+    /// Bytes held now.
+    pub fn used(&self) -> u64 {
+        self.state.lock().unwrap().0
+    }
+}
+
 /// Errors reading or writing an image file. Each message includes its
 /// cause (which is therefore not also reported as an error source).
 #[derive(Debug, thiserror::Error)]
@@ -369,6 +466,32 @@ pub fn encode_exr(img: &Image, exposure: f32) -> Result<Vec<u8>, ImageError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_decode_budget_makes_decodes_wait_their_turn() {
+        use std::time::{Duration, Instant};
+        let b = std::sync::Arc::new(DecodeBudget::new(100));
+        assert_eq!(
+            b.acquire(101, Duration::ZERO).err(),
+            Some(BudgetError::TooLarge { need: 101, limit: 100 }),
+            "more than the whole budget is refused at once"
+        );
+        let first = b.acquire(60, Duration::ZERO).unwrap();
+        assert_eq!(b.used(), 60);
+        // No room for 60 more: a short wait gives up.
+        assert!(matches!(b.acquire(60, Duration::from_millis(50)), Err(BudgetError::Busy { need: 60, .. })));
+        assert!(b.acquire(40, Duration::ZERO).is_ok(), "what fits goes at once (and is released)");
+        // A waiting decode starts when the first one ends.
+        let b2 = b.clone();
+        let t0 = Instant::now();
+        let waiter = std::thread::spawn(move || b2.acquire(60, Duration::from_secs(10)).map(|_| t0.elapsed()));
+        std::thread::sleep(Duration::from_millis(100));
+        drop(first);
+        let waited = waiter.join().unwrap().unwrap();
+        assert!(waited >= Duration::from_millis(90), "{waited:?}");
+        assert_eq!(b.used(), 0);
+        assert_eq!(decoded_bytes(8192, 8192), 805_306_368);
+    }
 
     fn ramp(w: usize, h: usize) -> Image {
         let data = (0..w * h).map(|n| [n as f32, -(n as f32) * 0.5, 1.0e-3 * n as f32 + 0.25]).collect();

@@ -78,6 +78,11 @@ pub struct Args {
     /// is answered 429 job_quota).
     #[arg(long, default_value_t = 16)]
     pub jobs_per_client: usize,
+    /// Memory for images being decoded at once, MiB: an environment map
+    /// (each side at most 8192 pixels: 805 MB decoded as floats) waits for
+    /// room, up to 30 s, then is answered 503 busy.
+    #[arg(long, default_value_t = 1024)]
+    pub decode_budget_mib: u64,
     /// Open connections at most (one more is answered 503 and closed).
     #[arg(long, default_value_t = 1024)]
     pub max_connections: usize,
@@ -236,6 +241,7 @@ pub fn run(a: Args) -> Result<()> {
     config.request_timeout = Duration::from_secs(a.request_timeout_s.max(1));
     config.scrub_bytes_per_second = a.scrub_mib_s << 20;
     config.max_jobs_per_client = a.jobs_per_client.max(1);
+    srtf::image_io::DecodeBudget::global().set_limit(a.decode_budget_mib.max(1) << 20);
     config.max_connections = a.max_connections.max(1);
     config.max_connections_per_client = a.max_connections_per_client.max(1);
     config.header_timeout = Duration::from_secs(a.header_timeout_s.max(1));

@@ -542,7 +542,11 @@ async fn post_environment(
         }
         let fmt = crate::envmap::EnvFormat::sniff(&b);
         let img = crate::envmap::decode(&b, None).map_err(|e| {
+            if let crate::envmap::EnvError::Budget(crate::image_io::BudgetError::Busy { .. }) = e {
+                return ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", e.to_string()).retry_after(5);
+            }
             let code = match e {
+                crate::envmap::EnvError::Budget(_) => "too_large",
                 crate::envmap::EnvError::Size { .. } => "too_large",
                 crate::envmap::EnvError::Value { .. } => "invalid_environment",
                 _ if fmt.is_none() => "unrecognized_format",

@@ -222,7 +222,12 @@ impl EnvCache {
             }
         }
         let bytes = store.read(AssetKind::Environment, id)?;
-        let img = Arc::new(crate::envmap::decode(&bytes, None).map_err(ApiError::internal)?);
+        let img = Arc::new(crate::envmap::decode(&bytes, None).map_err(|e| match e {
+            crate::envmap::EnvError::Budget(crate::image_io::BudgetError::Busy { .. }) => {
+                ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", e.to_string()).retry_after(5)
+            }
+            e => ApiError::internal(e),
+        })?);
         let mut m = self.maps.lock().unwrap();
         m.push((id.to_string(), img.clone()));
         while m.len() > ENV_MAPS {
