@@ -216,8 +216,7 @@ fn find(v: &serde_json::Value, k: &str) -> Option<serde_json::Value> {
 }
 
 /// A job interrupted by a shutdown carries a note saying so; cancelled
-/// after the restart, it ends with no error (before: the note stayed, as if
-/// it were why the job ended).
+/// after the restart, it ends with no error (the note is not why it ended).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cancelled_job_keeps_no_stale_error() {
     let dir = tempfile::tempdir().unwrap();
@@ -225,28 +224,14 @@ async fn a_cancelled_job_keeps_no_stale_error() {
     let http = srv.http.clone();
     let (st, vol) = post_json(&http, &srv.url("/v1/volumes"), &tiny_volume()).await;
     assert!(st == 201 || st == 200, "{vol}");
-    let slow = json!({"volume": vol["id"], "settings": {"texels": [8, 8], "view_n": 4, "light_n": 4,
-        "photons": 400000, "batches": 4, "light_group": 2, "estimator": "photon"}});
+    let slow = json!({"volume": vol["id"], "settings": slow_settings(400_000)});
     let (st, sub) = post_json(&http, &srv.url("/v1/materials"), &slow).await;
     assert_eq!(st, 202, "{sub}");
     let id = sub["job"]["id"].as_str().unwrap().to_string();
-    let running = |srv: &Server| {
-        let (http, url) = (srv.http.clone(), srv.url(&format!("/v1/jobs/{id}")));
-        async move {
-            for _ in 0..600 {
-                let (_, j) = get_json(&http, &url).await;
-                if j["state"] == "running" {
-                    return j;
-                }
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-            panic!("the job never ran");
-        }
-    };
-    running(&srv).await;
+    wait_running(&http, &srv.base, &id).await;
     srv.stop().await;
     let srv = Server::start(dir.path(), |c| c.workers = 1).await;
-    let j = running(&srv).await;
+    let j = wait_running(&srv.http, &srv.base, &id).await;
     assert!(j["error"].as_str().is_some_and(|e| e.contains("interrupted")), "the note is there: {j}");
     let (st, _) = post_json(&srv.http, &srv.url(&format!("/v1/jobs/{id}/cancel")), &json!({})).await;
     assert_eq!(st, 200);

@@ -82,8 +82,8 @@ async fn half_sent_requests_time_out_and_the_caps_hold() {
     let (closed, bytes) = read_until_closed(&mut over, Duration::from_secs(2)).await;
     let text = String::from_utf8_lossy(&bytes);
     assert!(closed && text.starts_with("HTTP/1.1 503"), "{text}");
-    // Every half-sent request is closed by the header timeout (1 s; before:
-    // never), which frees the slots.
+    // Every half-sent request is closed by the header timeout (1 s), which
+    // frees the slots.
     let t0 = Instant::now();
     for s in &mut held {
         let (closed, _) = read_until_closed(s, Duration::from_secs(5)).await;
@@ -110,10 +110,7 @@ async fn shutdown_ends_in_bounded_time_with_stuck_clients_open() {
     // A running job and a queued one, and an event stream on the queued one.
     let (st, vol) = post_json(&http, &srv.url("/v1/volumes"), &tiny_volume()).await;
     assert!(st == 201 || st == 200, "{vol}");
-    let slow = |photons: u64| {
-        json!({"volume": vol["id"], "settings": {"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": photons,
-            "batches": 4, "light_group": 2, "estimator": "photon"}})
-    };
+    let slow = |photons: u64| json!({"volume": vol["id"], "settings": slow_settings(photons)});
     let (st, _) = post_json(&http, &srv.url("/v1/materials"), &slow(400_000)).await;
     assert_eq!(st, 202);
     let (st, queued) = post_json(&http, &srv.url("/v1/materials"), &slow(400_001)).await;
@@ -131,8 +128,6 @@ async fn shutdown_ends_in_bounded_time_with_stuck_clients_open() {
     let (mut ws, _) = tokio_tungstenite::connect_async(&ws_url).await.unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
 
-    // Before: the half-sent request kept the process up past 150 s, and the
-    // event stream for 60 s and more.
     let t0 = Instant::now();
     let stop = tokio::spawn(srv.stop());
     // The WebSocket is told it is going away.
@@ -170,11 +165,8 @@ async fn one_client_cannot_fill_the_job_queue() {
     .await;
     let (st, vol) = post_json(&srv.http, &srv.url("/v1/volumes"), &tiny_volume()).await;
     assert!(st == 201 || st == 200, "{vol}");
-    let job = |photons: u64| {
-        json!({"volume": vol["id"], "settings": {"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": photons,
-            "batches": 4, "light_group": 2, "estimator": "photon"}})
-    };
-    // Before: any client could queue up to the whole queue (64).
+    let job = |photons: u64| json!({"volume": vol["id"], "settings": slow_settings(photons)});
+    // One client: two jobs, then 429.
     for p in [400_000, 400_001] {
         let (st, r) = post_json(&srv.http, &srv.url("/v1/materials"), &job(p)).await;
         assert_eq!(st, 202, "{r}");

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
-use service_common::{Server, get_json, icosphere_obj, post_json, tiny_object, wait_job};
+use service_common::{Server, get_json, icosphere_obj, post_json, slow_settings, tiny_object, wait_job, wait_running};
 use srtf::service::RendererChoice;
 
 fn blob(dir: &Path, id: &str) -> PathBuf {
@@ -57,8 +57,8 @@ async fn damaged_blobs_are_reported_and_repaired() {
     let srv = start(dir.path()).await;
     let http = srv.http.clone();
 
-    // An upload over a same-size corruption of itself is written again
-    // (before: 200 "stored before", and the blob stayed corrupt).
+    // An upload over a same-size corruption of itself is written again,
+    // not answered 200 "stored before".
     let obj_text = icosphere_obj(8.0, 1);
     let up = |body: String| {
         let (http, url) = (http.clone(), srv.url("/v1/meshes?format=obj&name=m"));
@@ -98,7 +98,7 @@ async fn damaged_blobs_are_reported_and_repaired() {
     let (_, rec) = get_json(&http, &srv.url(&format!("/v1/objects/{object}"))).await;
     assert!(rec["damaged"].as_str().is_some_and(|d| d.contains("do not hash")), "{rec}");
 
-    // The frame needs the object: 409 with the documented code (before: 500 internal).
+    // The frame needs the object: 409 with the documented code, not 500.
     let r = http.get(&frame).send().await.unwrap();
     assert_eq!(r.status(), 409);
     let p: Value = r.json().await.unwrap();
@@ -155,22 +155,14 @@ async fn a_truncated_database_is_rebuilt_from_the_sidecars() {
     // An unfinished job: a material job of many short units (the photon
     // estimator, two lights a unit), stopped at once, between units.
     let vid = before[4]["items"][0]["id"].clone();
-    let slow = json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": 200000, "batches": 4, "light_group": 2, "estimator": "photon"});
-    let (st, sub) = post_json(&http, &srv.url("/v1/materials"), &json!({"volume": vid, "settings": slow})).await;
+    let body = json!({"volume": vid, "settings": slow_settings(200_000)});
+    let (st, sub) = post_json(&http, &srv.url("/v1/materials"), &body).await;
     assert_eq!(st, 202, "{sub}");
     let unfinished = sub["job"]["id"].as_str().unwrap().to_string();
-    let t0 = Instant::now();
-    loop {
-        let (_, j) = get_json(&http, &srv.url(&format!("/v1/jobs/{unfinished}"))).await;
-        if j["state"] == "running" {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(30), "{j}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    wait_running(&http, &srv.base, &unfinished).await;
     srv.stop().await;
 
-    // Truncate the database to a third (before: the service did not start).
+    // Truncate the database to a third: the service must still start.
     let db = dir.path().join("meta.redb");
     let len = std::fs::metadata(&db).unwrap().len();
     std::fs::OpenOptions::new().write(true).open(&db).unwrap().set_len(len / 3).unwrap();

@@ -59,8 +59,8 @@ async fn scene_documents_render_as_the_equivalent_query() {
         .unwrap();
     let env: Value = r.json().await.unwrap();
     let env = env["id"].as_str().unwrap().to_string();
-    // No `lights` at all: environment mode needs none (as the OpenAPI
-    // document says; before, the server demanded the field).
+    // No `lights` at all: environment mode needs none, as the OpenAPI
+    // document says.
     let doc = json!({
         "version": 1, "mode": "environment",
         "environment": {"id": env, "yaw_deg": 30.0, "scale": 2.0},

@@ -73,7 +73,7 @@ async fn a_burst_is_answered_by_the_newest_request() {
     ws.send(Message::Text(json!({"seq": 52, "object": "nope"}).to_string().into())).await.unwrap();
     let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("no answer") };
     let e: Value = serde_json::from_str(&t).unwrap();
-    // A malformed id says so (before: missing_field, as if it were absent).
+    // A malformed id says so, rather than calling it missing.
     assert_eq!(
         (e["seq"].as_u64(), e["code"].as_str(), e["status"].as_u64()),
         (Some(52), Some("invalid_field"), Some(422))

@@ -193,8 +193,8 @@ async fn every_upload_format_is_accepted_and_stored_once() {
 }
 
 /// An upload whose request times out (503 `timeout`) stores nothing,
-/// though its import runs on (before: the mesh was stored after the 503, so
-/// a retry met a copy the client had been told was not made).
+/// though its import runs on: a retry must not meet a copy the client was
+/// told was not made.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_upload_that_outlives_its_request_stores_nothing() {
     let obj = icosphere_obj(10.0, 6);

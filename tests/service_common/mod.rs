@@ -125,6 +125,28 @@ pub async fn wait_job(http: &reqwest::Client, base: &str, id: &str, limit: Durat
     }
 }
 
+/// Material settings of a job slow enough to interrupt or to keep a worker
+/// busy for a few seconds: the photon estimator, two lights a work unit
+/// (so it checkpoints and stops between short units), `photons` per light
+/// (distinct counts make distinct jobs).
+pub fn slow_settings(photons: u64) -> Value {
+    json!({"texels": [8, 8], "view_n": 4, "light_n": 4, "photons": photons, "batches": 4, "light_group": 2,
+        "estimator": "photon"})
+}
+
+/// Polls job `id` until it is running; returns it (panics after 30 s).
+pub async fn wait_running(http: &reqwest::Client, base: &str, id: &str) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let (_, j) = get_json(http, &format!("{base}/v1/jobs/{id}")).await;
+        if j["state"] == "running" {
+            return j;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "job {id} never ran: {j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 /// A tiny jade volume preset (8 x 8 x 4 voxels) as the upload JSON.
 pub fn tiny_volume() -> Value {
     json!({"preset": {"name": "jade", "seed": 3, "dims": [8, 8, 4]}})
