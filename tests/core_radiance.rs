@@ -16,7 +16,7 @@ use srtf::geom::bvh::Bvh;
 use srtf::hemisphere::Hemisphere;
 use srtf::mesh::Mesh;
 use srtf::mesh::builtin::{slab, torus, uv_sphere};
-use srtf::object::{ObjectAsset, ObjectSettings};
+use srtf::object::{Header, ObjectAsset, ObjectSettings};
 use srtf::scene::HomogeneousCore;
 use srtf::sh;
 use srtf::transport::Settings;
@@ -262,6 +262,14 @@ fn transfer_on_a_torus_shadows_the_inner_ring() {
     assert!(i < 0.75 * PI, "inner {i}");
 }
 
+/// A header as an object file holds it: everything but the wall times,
+/// which are not content ([`ObjectAsset::encode`]).
+fn as_stored(h: &Header) -> Header {
+    let mut h = h.clone();
+    (h.stats.core_seconds, h.stats.transfer_seconds) = (0.0, 0.0);
+    h
+}
+
 #[test]
 fn object_asset_round_trip_and_corruption() {
     let (mesh, _) = uv_sphere(5.0, 12, 24).unwrap();
@@ -281,11 +289,7 @@ fn object_asset_round_trip_and_corruption() {
     assert_eq!(back.transfer, obj.transfer);
     // Everything but the wall times, which are not content: the same inputs
     // encode to the same bytes, so a job run again repairs a damaged blob.
-    let mut timed = back.header.clone();
-    assert_eq!((timed.stats.core_seconds, timed.stats.transfer_seconds), (0.0, 0.0));
-    (timed.stats.core_seconds, timed.stats.transfer_seconds) =
-        (obj.header.stats.core_seconds, obj.header.stats.transfer_seconds);
-    assert_eq!(timed, obj.header);
+    assert_eq!(back.header, as_stored(&obj.header));
     let again = ObjectAsset::precompute(
         back.mesh.clone(),
         &t,
@@ -359,10 +363,7 @@ fn an_absorber_core_gives_a_shell_only_object() {
     assert!(b.core_radiance.iter().any(|&x| x > 0.0));
     assert_eq!(a.transfer, b.transfer);
     let (back, _) = ObjectAsset::decode(&a.encode()).unwrap();
-    // As stored: everything but the wall times (not content).
-    let mut stored = a.header.clone();
-    (stored.stats.core_seconds, stored.stats.transfer_seconds) = (0.0, 0.0);
-    assert_eq!(back.header, stored);
+    assert_eq!(back.header, as_stored(&a.header));
     assert_eq!(back.core_radiance, a.core_radiance);
     let json = String::from_utf8_lossy(&a.encode()).into_owned();
     assert!(json.contains("\"core\":null"), "the header says the core is the absorber");

@@ -482,14 +482,17 @@ pub async fn serve(
         }
         let ip = peer.ip();
         let refused = {
+            // An address gets an entry only when admitted (and loses it
+            // with its last connection), so a flood of refused addresses
+            // leaves nothing behind.
             let mut m = per_client.lock().unwrap();
-            let n = m.entry(ip).or_insert(0);
+            let n = m.get(&ip).copied().unwrap_or(0);
             if open.load(Ordering::Relaxed) >= max_open {
                 Some(("503 Service Unavailable", "too many open connections"))
-            } else if *n >= max_per_client {
+            } else if n >= max_per_client {
                 Some(("429 Too Many Requests", "too many open connections from this address"))
             } else {
-                *n += 1;
+                m.insert(ip, n + 1);
                 open.fetch_add(1, Ordering::Relaxed);
                 None
             }
