@@ -40,19 +40,21 @@ fn bound(case: &str) -> (f64, &'static str) {
         // at grazing light.
         "low-albedo" => (0.03, "tolerance: the shell dominates"),
         // 1.6 mm of skin2: the core's share is small.
-        "thick-shell" => (0.07, "regression: measured 5.2 %"),
-        "skin1-shell" => (0.132, "regression: measured 11.2 % (the core kernel at 0/80)"),
-        "no-shell" => (0.562, "regression: measured 54.2 % (the dipole alone at 60/70)"),
+        "thick-shell" => (0.046, "regression: measured 2.6 %"),
+        "skin1-shell" => (0.089, "regression: measured 6.9 % (the core kernel at 0/80)"),
+        "no-shell" => {
+            (0.58, "regression: measured 56.0 % (the dipole alone at 60/70, read from the SH near the plate's horizon)")
+        }
         "dense-layers" => (0.185, "regression: measured 16.5 % (gather bias, issue 23 item 3)"),
-        "mesostructure" => (0.109, "regression: measured 8.9 %"),
+        "mesostructure" => (0.072, "regression: measured 5.1 %"),
         // The material's own noise is 7 % here at 2000 photons; without
         // delta-M scaling the gather's band truncation gave 50.5 %.
         "forward-g0.9" => (0.283, "regression: measured 26.3 % (the moment gather under g 0.9, grazing pairs)"),
-        "chromatic" => (0.222, "regression: measured 20.2 %"),
-        "thin-shell" => (0.26, "regression: measured 24.0 % (the core kernel under 0.1 mm)"),
-        "jade" => (0.114, "regression: measured 9.4 %"),
+        "chromatic" => (0.083, "regression: measured 6.2 %"),
+        "thin-shell" => (0.282, "regression: measured 26.2 % (the core kernel under 0.1 mm)"),
+        "jade" => (0.044, "regression: measured 2.3 %"),
         // Without delta-M scaling: 90.1 %.
-        "skin" => (0.213, "regression: measured 19.3 % (g 0.8: the truncation delta-M leaves, grazing pairs)"),
+        "skin" => (0.204, "regression: measured 18.4 % (g 0.8: the truncation delta-M leaves, grazing pairs)"),
         other => panic!("no bound for case {other}: add one with its reason"),
     }
 }
@@ -66,19 +68,22 @@ fn sphere_bound(case: &str, deg: f64) -> ([f64; 3], &'static str) {
     match (case == SPHERE_EMPTY_CASE, deg) {
         // Front light: the shell is locally flat over a 10 mm radius and the
         // core kernel is the dipole's near field; 5 % is 10 reference SE.
-        (false, 30.0) => ([0.05; 3], "tolerance: front light, measured 2.4 %"),
-        (false, 90.0) => ([0.19; 3], "regression: measured 16.8 % (side light)"),
-        (false, 150.0) => ([0.72; 3], "regression: measured 69.7 % (back light: the flat shell and the core)"),
-        (false, 180.0) => ([0.54; 3], "regression: measured 51.5 % (back light)"),
+        (false, 30.0) => ([0.05; 3], "tolerance: front light, measured 2.8 %"),
+        (false, 90.0) => ([0.176; 3], "regression: measured 15.6 % (side light)"),
+        (false, 150.0) => ([0.769; 3], "regression: measured 74.9 % (back light: the flat shell and the core)"),
+        // Straight behind, the reference's G and B come from the thin limb
+        // (light that scatters a few times along the short chords near the
+        // silhouette), which neither the flat shell nor the diffusing core
+        // carries: the model has 5 % and 0.3 % of them. A bound of 100 %
+        // still catches light the model should not have (the SH's ringing
+        // gave +150 % and more here).
+        (false, 180.0) => ([0.501, 1.0, 1.0], "regression: R measured 48.1 % (G and B: the limb's low orders)"),
         // The empty shell: the core kernel alone with a Lambertian exit and
         // no single scattering, so too dark everywhere.
-        (true, 30.0) => ([0.29; 3], "regression: measured 26.8 % (Lambertian exit, no single scattering)"),
-        (true, 90.0) => ([0.39; 3], "regression: measured 36.7 %"),
-        (true, 150.0) => ([0.44; 3], "regression: measured 42.0 % (the core kernel's back light)"),
-        // Straight behind, G and B are two orders below the front-lit
-        // signal, where the 4-band SH of L_c rings from the lit side (G
-        // +150 %, B +1900 %): only R measures the core there.
-        (true, 180.0) => ([0.47, f64::INFINITY, f64::INFINITY], "regression: R measured 44.0 % (G and B: SH ringing)"),
+        (true, 30.0) => ([0.156; 3], "regression: measured 13.6 % (Lambertian exit, no single scattering)"),
+        (true, 90.0) => ([0.23; 3], "regression: measured 21.0 %"),
+        (true, 150.0) => ([0.439; 3], "regression: measured 41.9 % (the core kernel's back light)"),
+        (true, 180.0) => ([0.492, 1.0, 1.0], "regression: R measured 47.2 % (G and B: the limb's low orders)"),
         other => panic!("no bound for the sphere at {other:?}"),
     }
 }

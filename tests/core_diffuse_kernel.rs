@@ -125,3 +125,86 @@ fn diffuse_kernel_against_monte_carlo() {
         assert!((un - (-sigma_t[c] * 0.8).exp()).abs() < 3e-3, "c{c}: unscattered {un} vs Beer-Lambert");
     }
 }
+
+/// Chandrasekhar's H-function of isotropic scattering at albedo `w`
+/// (`H(mu) = 1 / (1 - w/2 mu int_0^1 H(mu') / (mu + mu') dmu')`, iterated
+/// on 200 Gauss-Legendre nodes to 1e-12), evaluated at `mu`.
+fn chandrasekhar_h(w: f64, mu: f64) -> f64 {
+    let n = 200;
+    // Gauss-Legendre nodes on [0, 1] by Newton's method on P_n.
+    let mut nodes = vec![(0.0, 0.0); n];
+    for (i, node) in nodes.iter_mut().enumerate() {
+        let mut x = (std::f64::consts::PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
+        let mut dp = 1.0;
+        for _ in 0..100 {
+            let (mut p0, mut p1) = (1.0, x);
+            for k in 2..=n {
+                let p2 = ((2 * k - 1) as f64 * x * p1 - (k - 1) as f64 * p0) / k as f64;
+                p0 = p1;
+                p1 = p2;
+            }
+            dp = n as f64 * (x * p1 - p0) / (x * x - 1.0);
+            let dx = p1 / dp;
+            x -= dx;
+            if dx.abs() < 1e-15 {
+                break;
+            }
+        }
+        *node = (0.5 * (x + 1.0), 1.0 / ((1.0 - x * x) * dp * dp));
+    }
+    let mut h = vec![1.0; n];
+    let at = |h: &[f64], m: f64| {
+        1.0 / (1.0 - 0.5 * w * m * nodes.iter().zip(h).map(|((x, wt), h)| wt * h / (m + x)).sum::<f64>())
+    };
+    for _ in 0..10_000 {
+        let next: Vec<f64> = nodes.iter().map(|(x, _)| at(&h, *x)).collect();
+        let change = next.iter().zip(&h).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        h = next;
+        if change < 1e-12 {
+            break;
+        }
+    }
+    at(&h, mu)
+}
+
+/// The dipole with its real source at the depth `mu z_r` where light
+/// entering at `cos theta = mu` first scatters ([`Dipole::total_at`], the
+/// obliquity factor of `srtf::core::radiance::Obliquity`) against the exact
+/// total reflectance of an isotropically scattering, index-matched
+/// half-space under collimated light, `1 - H(mu) sqrt(1 - w)`
+/// (Chandrasekhar): within 3 % for skin1's three channels at oblique
+/// incidence (measured: R 0.653 / 0.734 / 0.776 against 0.654 / 0.734 /
+/// 0.790 at mu = 0.5, 0.17, 0.01; B 0.263 / 0.364 / 0.426 against 0.262 /
+/// 0.344 / 0.422: 7 % allowed for blue up to mu = 0.3), where at normal incidence the dipole is
+/// 3 / 10 / 18 % low (the known error of the diffusion approximation; the
+/// model's total at `mu` is the normal total times the obliquity factor,
+/// which is `total_at(mu)` itself).
+#[test]
+fn the_oblique_dipole_follows_the_exact_half_space_reflectance() {
+    let core = HomogeneousCore::measured("skin1", 0.0).unwrap();
+    let d = Dipole::for_core(&core).unwrap();
+    for c in 0..3 {
+        let w = core.albedo()[c] as f64;
+        let exact = |mu: f64| 1.0 - chandrasekhar_h(w, mu) * (1.0 - w).sqrt();
+        // A check of the quadrature: H(0) = 1 exactly.
+        assert!((chandrasekhar_h(w, 0.0) - 1.0).abs() < 1e-12);
+        let normal = (d[c].total_at(1.0), exact(1.0));
+        eprintln!(
+            "c{c}: normal {:.4} vs {:.4}; mu 0.5 {:.4} vs {:.4}; mu 0.17 {:.4} vs {:.4}; mu 0.01 {:.4} vs {:.4}",
+            normal.0,
+            normal.1,
+            d[c].total_at(0.5),
+            exact(0.5),
+            d[c].total_at(0.17),
+            exact(0.17),
+            d[c].total_at(0.01),
+            exact(0.01)
+        );
+        assert!((d[c].total_at(1.0) - d[c].total()).abs() < 1e-12, "mu = 1 is the classical total");
+        for mu in [0.5, 0.3, 0.17, 0.05, 0.01] {
+            let (m, e) = (d[c].total_at(mu), exact(mu));
+            let tol = if c == 2 && mu <= 0.3 { 0.07 } else { 0.03 };
+            assert!((m / e - 1.0).abs() < tol, "c{c} mu {mu}: dipole {m} against exact {e}");
+        }
+    }
+}

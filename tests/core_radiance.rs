@@ -78,9 +78,11 @@ fn run(mesh: &Mesh, t: &Tables, c: &HomogeneousCore, s: &CoreSettings) -> radian
 
 #[test]
 fn flat_slab_with_uniform_irradiance() {
-    // PHYSICS.md: L_c = R_d,tot f_irra / pi away from the edges. Here per SH
-    // coefficient: the centre vertex's coefficients are R_d,tot / pi times the
-    // projection of f_irra over the light directions (identical at every sample).
+    // PHYSICS.md: L_c = R_d,tot f_irra / pi away from the edges, with the
+    // total of the unscattered light's own obliquity (R_d,tot(mu),
+    // `Dipole::total_at`). Here per SH coefficient: the centre vertex's
+    // coefficients are 1 / pi times the projection of R_d,tot(mu) f_irra over
+    // the light directions (identical at every sample).
     let (mesh, _) = slab(80.0, 64).unwrap();
     let t = tables(4, false, 0.0);
     let c = core("skin1");
@@ -93,17 +95,20 @@ fn flat_slab_with_uniform_irradiance() {
     let dirs = ProjectionDirections::new(8, 1);
     let mut g = vec![[0.0f64; 3]; 16];
     let mut y = vec![0.0; 16];
-    for (d, &dl) in dirs.dirs.iter().enumerate() {
+    let d = Dipole::for_core(&c).unwrap();
+    // Light entering at cos theta returns R_d,tot(mu) (Dipole::total_at),
+    // on mu quantised as the projection quantises it.
+    let oblique = |ch: usize, mu: f32| d[ch].total_at(radiance::quantise_mu(mu) as f64 / 255.0);
+    for (k, &dl) in dirs.dirs.iter().enumerate() {
         sh::eval(4, x.to_world(dl).as_dvec3(), &mut y).unwrap();
-        for k in 0..16 {
+        for i in 0..16 {
             for ch in 0..3 {
-                g[k][ch] += dirs.weights[d] * [0.9, 0.6, 0.3][ch] * dl.z as f64 * y[k];
+                g[i][ch] += dirs.weights[k] * [0.9, 0.6, 0.3][ch] * dl.z as f64 * oblique(ch, dl.z) * y[i];
             }
         }
     }
-    let d = Dipole::for_core(&c).unwrap();
     for ch in 0..3 {
-        let want: Vec<f64> = (0..16).map(|k| d[ch].total() / PI * g[k][ch]).collect();
+        let want: Vec<f64> = (0..16).map(|k| g[k][ch] / PI).collect();
         let got: Vec<f64> = (0..16).map(|k| lc.coeffs[(centre * 16 + k) * 3 + ch] as f64).collect();
         let e = relative_rms(&got, &want);
         eprintln!("flat slab c{ch}: relative RMS {e:.2e} ({} samples, spacing {:.3} mm)", lc.samples, lc.spacing_mm);
@@ -129,12 +134,23 @@ fn hierarchical_matches_brute_force() {
     // error = 0 opens every node: the tree sum equals the plain sum.
     {
         let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
-        let samples = radiance::project(&mesh, &bvh, &t, &base, 0.5, &|_| {}, &AtomicBool::new(false)).unwrap();
+        let samples = radiance::project(
+            &mesh,
+            &bvh,
+            &t,
+            &base,
+            0.5,
+            radiance::Obliquity::none(),
+            &|_| {},
+            &AtomicBool::new(false),
+        )
+        .unwrap();
         let d = Dipole::for_core(&c).unwrap();
         for v in [0usize, 500, 1500] {
             let b = brute_force(&samples, &d, NearField::new(&d, 0.5), mesh.positions[v]);
+            assert_eq!(b.len(), (16 + 64) * 3, "the SH's coefficients, then the table's");
             for (k, bk) in b.iter().enumerate() {
-                let got = exact.coeffs[v * 48 + k] as f64 * PI;
+                let got = if k < 48 { exact.coeffs[v * 48 + k] } else { exact.table[v * 192 + k - 48] } as f64 * PI;
                 assert!((got - bk).abs() <= 1e-5 * bk.abs().max(1e-3), "vertex {v} coefficient {k}: {got} vs {bk}");
             }
         }
@@ -169,7 +185,10 @@ fn sh_core_radiance_against_direct_evaluation() {
         error: 0.0,
         series: Series::None,
         spacing_mm: Some(spacing),
-        kernel: CoreKernel::Split,
+        // `direct` sums the planar dipole at normal incidence for all of
+        // f_irra: the classical kernel (the others scale the unscattered
+        // part by its obliquity).
+        kernel: CoreKernel::Classical,
         ..CoreSettings::default()
     };
     let lc = run(&mesh, &t, &c, &s);
@@ -193,6 +212,67 @@ fn sh_core_radiance_against_direct_evaluation() {
     let e = relative_rms(&a, &b);
     eprintln!("L_c, 4-band SH vs direct over 192 (vertex, light) pairs: relative RMS {e:.4}");
     // Measured 3.5 %: SH truncation of a function with a soft terminator.
+    assert!(e < 0.06, "{e}");
+}
+
+#[test]
+fn the_direction_table_holds_the_direct_sum_at_its_nodes_and_between_them() {
+    // The same sums as the SH, taken at the table's nodes: at a node the
+    // table is the direct sum (to the f32 rounding and the f_irra lookup,
+    // which both read bilinearly at the same local direction); between
+    // nodes the power-mean blend of the four nodes against the direct sum,
+    // over the 192 random (vertex, light) pairs of the SH test above, for
+    // which the 4-band SH gives 3.5 %.
+    use srtf::core::table::{OctaTable, blend};
+    let (mesh, _) = uv_sphere(6.0, 16, 32).unwrap();
+    let t = tables(8, true, 0.0);
+    let c = core("skin1");
+    let spacing = 0.4;
+    let s = CoreSettings {
+        error: 0.0,
+        series: Series::None,
+        spacing_mm: Some(spacing),
+        // `direct` sums the planar dipole at normal incidence for all of
+        // f_irra: the classical kernel (the others scale the unscattered
+        // part by its obliquity).
+        kernel: CoreKernel::Classical,
+        directions: 8,
+        ..CoreSettings::default()
+    };
+    let lc = run(&mesh, &t, &c, &s);
+    assert_eq!(lc.table.len(), mesh.positions.len() * 64 * 3);
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let placed = place_samples(&mesh, spacing, s.seed);
+    let d = Dipole::for_core(&c).unwrap();
+    let table = OctaTable::new(8);
+    let nodes = table.directions();
+    let mut worst = 0.0f64;
+    for v in [40usize, 200, 333] {
+        for (j, w) in nodes.iter().enumerate() {
+            let dv = direct(&mesh, &bvh, &t, &d, NearField::new(&d, spacing), &placed, mesh.positions[v], w.as_vec3());
+            for ch in 0..3 {
+                let got = lc.table[(v * 64 + j) * 3 + ch] as f64;
+                let scale = dv[0].abs().max(1e-6);
+                worst = worst.max((got - dv[ch]).abs() / scale);
+            }
+        }
+    }
+    eprintln!("L_c table at its nodes vs direct: worst error {worst:.2e} of the red value");
+    assert!(worst < 1e-4, "{worst}");
+    let (mut a, mut b) = (vec![], vec![]);
+    for v in [40usize, 200, 333] {
+        for k in 0..64 {
+            let h1 = splitmix64(k * 7 + v as u64);
+            let z = (h1 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            let phi = (splitmix64(h1) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 * PI;
+            let r = (1.0 - z * z).sqrt();
+            let w = DVec3::new(r * phi.cos(), z, r * phi.sin());
+            a.extend(blend(&lc.table[v * 192..(v + 1) * 192], &table.taps(w)));
+            b.extend(direct(&mesh, &bvh, &t, &d, NearField::new(&d, spacing), &placed, mesh.positions[v], w.as_vec3()));
+        }
+    }
+    let e = relative_rms(&a, &b);
+    eprintln!("L_c, 8x8 table vs direct over 192 (vertex, light) pairs: relative RMS {e:.4}");
     assert!(e < 0.06, "{e}");
 }
 

@@ -201,3 +201,66 @@ fn the_exact_sphere_exitance_conserves_energy() {
     let (m, _) = exact(&absorbing, r, bins, 50_000, 4);
     assert!(m[0][0] > 3.0 * m[bins - 1][0], "lit {} far {}", m[0][0], m[bins - 1][0]);
 }
+
+/// Back light through a sphere, the core alone (an empty shell) against
+/// the exact light tracer: `L_c` read with its direction table at the
+/// light's own direction follows the exitance past the terminator, where
+/// it falls to 1e-2 (red) of the lit pole's, within a factor 1.6 in red
+/// (measured 0.47 to 1.26 of it from 95 to 165 degrees), and overshoots no
+/// channel by a factor 2 where the exact value is resolved (measured: at
+/// most 1.26 in green, 1.88 in blue, at 113 degrees); the 4-band SH alone,
+/// whose lit-side truncation rings at the size of the far side's whole
+/// signal, is printed beside it (green -170 to +1150 times the exact
+/// value). On the lit side the read is the SH's.
+#[test]
+fn the_direction_table_follows_back_light_past_the_terminator() {
+    use glam::DVec3;
+    use srtf::accuracy::exitance::{bin_psi_deg, exact, model};
+    use srtf::accuracy::{empty_shell, material, suite};
+    use srtf::object::{ObjectAsset, ObjectSettings};
+    let core = HomogeneousCore::measured("skin1", 0.0).unwrap();
+    let bins = 18;
+    let (ex, se) = exact(&core, 10.0, bins, 150_000, 11);
+    let case = suite().into_iter().find(|c| c.name == "no-shell").unwrap();
+    let (t, _) = material(&case, &Settings { texels: [16; 2], photons: 2000, ..Settings::default() }).unwrap();
+    let empty = empty_shell(&t);
+    let (mesh, _) = uv_sphere(10.0, 40, 80).unwrap();
+    let mut s = ObjectSettings::default();
+    s.core.walks = 400_000;
+    let o = ObjectAsset::precompute(mesh, &empty, "empty", &core, &s, &|_| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(o.core_nodes(), 64, "the default has an 8 x 8 table");
+    // +z lies on no node of the even table: the blend of four.
+    let light = DVec3::Z;
+    let table = model(&o, light, bins);
+    let mut sh_only = o.clone();
+    sh_only.header.settings.core.directions = 0;
+    let sh = model(&sh_only, light, bins);
+    for b in 0..bins {
+        let psi = bin_psi_deg(b, bins);
+        let r: Vec<String> = (0..3)
+            .map(|c| {
+                if ex[b][c] > 0.0 {
+                    format!("{:.3} / {:.3}", table[b][c] / ex[b][c], sh[b][c] / ex[b][c])
+                } else {
+                    "-".into()
+                }
+            })
+            .collect();
+        eprintln!(
+            "psi {psi:6.1}: exact R {:.3e} (SE {:.1} %); table / SH over exact: {}",
+            ex[b][0],
+            100.0 * se[b][0] / ex[b][0],
+            r.join(" | ")
+        );
+        for c in 0..3 {
+            assert!(table[b][c] >= 0.0, "psi {psi} c{c}: {}", table[b][c]);
+            if ex[b][c] > 5.0 * se[b][c] {
+                assert!(table[b][c] < 2.0 * ex[b][c], "psi {psi} c{c}: {} over exact {}", table[b][c], ex[b][c]);
+            }
+        }
+        if psi > 95.0 && psi < 165.0 {
+            let q = table[b][0] / ex[b][0];
+            assert!((0.4..1.6).contains(&q), "psi {psi}: red {q} of the exact exitance");
+        }
+    }
+}

@@ -90,13 +90,14 @@ fn sphere_front_and_back_lit() {
     assert_eq!(walk.header.settings.core.kernel, CoreKernel::Walk, "the walk kernel is the default");
     let compare = |obj: &ObjectAsset, deg: f64| lit_from(obj, &tables, &skin1(), deg, 3);
     // Measured with the walk kernel (seeds fixed; reference noise 3.4-5.8 %
-    // RMS), against the split kernel's figures in brackets:
-    // - 30 deg: relative RMS 5.4 / 4.5 / 4.9 % (6.5 / 6.1 / 5.2), means
-    //   1.02 / 0.98 / 0.97 (0.96 / 0.95 / 0.96);
-    // - 120 deg: RMS 30 / 30 / 23 % (44 / 35 / 24), means 0.66 / 0.66 / 0.73
-    //   (0.48 / 0.59 / 0.71);
-    // - 150 deg: RMS 62 / 64 / 53 % (75 / 66 / 53), means 0.43 / 0.38 / 0.41
-    //   (0.21 / 0.31 / 0.39).
+    // RMS), L_c read from its direction table past the terminator:
+    // - 30 deg: relative RMS 5.8 / 4.9 / 4.7 %, means 1.03 / 0.99 / 0.97;
+    // - 120 deg: RMS 30 / 29 / 22 %, means 0.70 / 0.68 / 0.74;
+    // - 150 deg: RMS 58 / 62 / 52 %, means 0.49 / 0.30 / 0.38.
+    // (Read from the SH alone, 150 deg gave 0.43 / 0.38 / 0.41: its ringing
+    // past the terminator added green the model does not carry; the
+    // reference's green there comes from the thin limb, which neither the
+    // flat shell nor the diffusing core reaches.)
     // The walks' own noise is about 2 % per vertex (median), far below these.
     // Part of what remains behind is the flat shell: under a 0.8 mm shell of
     // 0.6 optical depths, light entering behind the limb crosses the
@@ -107,7 +108,7 @@ fn sphere_front_and_back_lit() {
     for (name, deg, bound, lo) in [
         ("front-lit", 30.0, [0.1; 3], 0.93),
         ("back-lit", 120.0, [0.4, 0.4, 0.32], 0.58),
-        ("back-lit", 150.0, [0.7, 0.7, 0.6], 0.33),
+        ("back-lit", 150.0, [0.7, 0.7, 0.6], 0.27),
     ] {
         let t2 = std::time::Instant::now();
         let c = compare(&walk, deg);

@@ -58,9 +58,11 @@ struct Frame {
     // x: shadows on, y: shadow-map side, z: per-vertex stride (vec4s), w:
     // vertices.
     flags: vec4<u32>,
-    // x: core SH coefficients per vertex, y: environment coefficients used
-    // for the core, z: local light coefficients (transfer rows), w: transfer
-    // columns used (environment coefficients).
+    // x: core SH coefficients per vertex, y: environment mode: environment
+    // coefficients used for the core; local mode: nodes of the core's
+    // direction table per vertex (0: the SH answers lights), z: local light
+    // coefficients (transfer rows), w: transfer columns used (environment
+    // coefficients).
     counts: vec4<u32>,
     lights: array<Light, 4>,
 }

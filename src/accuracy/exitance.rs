@@ -125,14 +125,13 @@ pub fn unscattered_flux(radius: f64, sigma_t: f64) -> f64 {
 /// `cos psi`, `psi` the angle between a vertex's direction from the centre
 /// and `light`.
 pub fn model(object: &ObjectAsset, light: DVec3, bins: usize) -> Vec<[f64; 3]> {
-    let bands = object.core_bands();
-    let nc = bands * bands * 3;
+    let lookup = object.core_lookup(light);
     let mut sum = vec![[0.0f64; 3]; bins];
     let mut count = vec![0usize; bins];
     for (v, p) in object.mesh.positions.iter().enumerate() {
         let n = p.as_dvec3().normalize_or_zero();
         let bin = (((1.0 - n.dot(light)) / 2.0 * bins as f64) as usize).min(bins - 1);
-        let lc = crate::core::radiance::eval_rgb(bands, &object.core_radiance[v * nc..(v + 1) * nc], light);
+        let lc = object.core_at(v, &lookup);
         for c in 0..3 {
             sum[bin][c] += PI * lc[c];
         }

@@ -66,6 +66,11 @@ pub struct Args {
     /// The walk kernel's near/far split, in diffusion lengths 1/sigma_tr.
     #[arg(long, default_value_t = CoreSettings::default().far_radius)]
     pub far_radius: f64,
+    /// Side of the per-vertex table of the core radiance over light
+    /// directions (n x n octahedral nodes) that directional lights read;
+    /// 0: none, the SH answers them (it rings past the terminator).
+    #[arg(long, default_value_t = CoreSettings::default().directions)]
+    pub directions: usize,
     /// Transfer quadrature order (order x 2 order directions per vertex).
     #[arg(long, default_value_t = TransferSettings::default().order)]
     pub transfer_order: usize,
@@ -140,6 +145,7 @@ pub fn run(a: Args) -> Result<()> {
             kernel,
             walks: a.walks,
             far_radius: a.far_radius,
+            directions: a.directions,
             ..Default::default()
         },
         transfer: TransferSettings { bands: a.bands, order: a.transfer_order },

@@ -144,6 +144,21 @@ impl Dipole {
         0.5 * self.alpha_p * (1.0 + (-(4.0 / 3.0) * self.a * s).exp()) * (-s).exp()
     }
 
+    /// The total diffuse reflectance of light that enters at `cos theta =
+    /// mu` and is taken to first scatter at the depth `mu z_r` along its
+    /// path (the real source at `mu z_r`, the virtual one the same
+    /// extrapolation distance above the surface): `alpha'/2 (e^(-sigma_tr
+    /// mu z_r) + e^(-sigma_tr (mu z_r + z_v - z_r)))`. At `mu = 1` it is
+    /// [`Dipole::total`]; oblique light starts shallower and more of it
+    /// returns.
+    pub fn total_at(&self, mu: f64) -> f64 {
+        if !self.active() {
+            return 0.0;
+        }
+        let z = mu.clamp(0.0, 1.0) * self.z_r;
+        0.5 * self.alpha_p * ((-self.sigma_tr * z).exp() + (-self.sigma_tr * (z + self.z_v - self.z_r)).exp())
+    }
+
     /// The exact tail `integral_R^inf R_d(r) 2 pi r dr`.
     pub fn tail(&self, radius: f64) -> f64 {
         if !self.active() {

@@ -9,6 +9,8 @@
 //!   compared with.
 //! - [`radiance`]: `L_c` per vertex of a mesh in SH, with the hierarchical
 //!   evaluation of the `R_d` convolution.
+//! - [`table`]: `L_c` per vertex at the nodes of an octahedral map of light
+//!   directions, for directional lights (no SH ringing past the terminator).
 //! - [`walk`]: the far field of `L_c` by random walks in the core's own
 //!   domain, the mesh inset by the shell depth (the default kernel).
 //! - [`transfer`]: per-vertex transfer matrices `M_T` for environment light.
@@ -16,5 +18,6 @@
 pub mod dipole;
 pub mod radiance;
 pub mod slab;
+pub mod table;
 pub mod transfer;
 pub mod walk;

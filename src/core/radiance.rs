@@ -1,6 +1,6 @@
 //! Core radiance on a mesh: `L_c(x_o, w_l)` of the paper (Sec. 3.3) for every
 //! vertex, stored as SH coefficients over the sphere of light directions in
-//! the object frame.
+//! the object frame and as values at the nodes of a direction table.
 //!
 //! `L_c(x_o, w_l) = (1/pi) sum_i R_d(|x_i - x_o|) f_irra(T(x_i), w'_l) V(x_i, w_l) A_i`
 //! (PHYSICS.md), over surface samples `x_i` of area `A_i`.
@@ -37,6 +37,16 @@
 //!   `f_irra` (convolved with the dipole `R_d`) and the scattered part
 //!   (convolved with the diffuse-incidence dipole), and the series uses the
 //!   diffuse-incidence total and footprint (bounced light arrives diffuse).
+//!
+//! - **Direction table** (beyond the paper; [`crate::core::table`]): each
+//!   sample's coefficient set also holds `f_irra V` at the nodes of an
+//!   octahedral map of object-frame light directions, so the same sums give
+//!   `L_c` at those nodes per vertex, which directional lights read (the
+//!   SH rings past the terminator).
+//! - **Obliquity** ([`Obliquity`]): under the split and walk kernels the
+//!   unscattered part is weighted by `R_d,tot(mu) / R_d,tot(1)`, the
+//!   dipole's total with its source at the depth `mu z_r` where light
+//!   entering at `cos theta = mu` first scatters.
 //!
 //! Local frames: normal, MikkTSpace tangent and bitangent interpolated at the
 //! sample and orthonormalised (Gram-Schmidt), the convention of
@@ -85,8 +95,19 @@ pub struct CoreSettings {
     /// `1 / sigma_tr` of each channel ([`crate::core::walk::far_radii`]).
     #[serde(default = "default_far_radius")]
     pub far_radius: f64,
+    /// Side of the octahedral table of `L_c` over light directions that
+    /// directional lights read ([`crate::core::table`]; `n^2` nodes); 0:
+    /// none, the SH answers them too (absent in older files, which have none).
+    #[serde(default)]
+    pub directions: usize,
     /// Seed of the sample placement (and of the walks).
     pub seed: u64,
+}
+
+/// The default table side: 8 x 8 nodes, about 25 degrees apart (`srtf
+/// bench exitance`, BENCHMARKS.md, "The core's exitance on a back-lit sphere").
+pub fn default_directions() -> usize {
+    8
 }
 
 /// The default walk count (a skin1 sphere of radius 10 mm: 3 s and a
@@ -118,6 +139,7 @@ impl Default for CoreSettings {
             kernel: CoreKernel::Walk,
             walks: default_walks(),
             far_radius: default_far_radius(),
+            directions: default_directions(),
             seed: 1,
         }
     }
@@ -169,6 +191,9 @@ impl CoreSettings {
         }
         if !(self.far_radius.is_finite() && self.far_radius > 0.0 && self.far_radius <= 100.0) {
             return bad("far_radius must be within (0, 100] diffusion lengths");
+        }
+        if self.directions == 1 || self.directions > super::table::MAX_SIDE {
+            return bad(&format!("directions must be 0 (no table) or within 2..={}", super::table::MAX_SIDE));
         }
         if self.series == Series::Exact {
             return bad("series: \"exact\" exists for the slab only; use \"footprint\" or \"none\" on a mesh");
@@ -322,12 +347,77 @@ pub struct Samples {
     /// Coefficient sets per sample: 1 (all of `f_irra`) or 2 (the split
     /// kernel: its unscattered part, then its scattered part).
     pub parts: usize,
-    /// `coeffs[((sample * parts + part) * bands^2 + k) * 3 + c]`: SH
-    /// coefficients of `f_irra(T(x_i), .) V(x_i, .)` (or of its part) over
-    /// object-frame light directions.
+    /// Nodes of the direction table ([`crate::core::table`]; 0: none).
+    pub nodes: usize,
+    /// `coeffs[((sample * parts + part) * width + k) * 3 + c]`, `width =
+    /// bands^2 + nodes`: the SH coefficients of `f_irra(T(x_i), .) V(x_i, .)`
+    /// (or of its part) over object-frame light directions, then its values
+    /// at the table's nodes.
     pub coeffs: Vec<f32>,
+    /// Per sample, the visible flux of the first part (the unscattered light
+    /// under the split and walk kernels) credited to each table node by the
+    /// bilinear hat weights of its direction, `sum_d w_d f V h_j(w_d)`,
+    /// `[sample][node][c]` (the walks' entry statistics, without the
+    /// obliquity factor).
+    pub node_flux: Vec<f32>,
+    /// Per sample, the quantised `cos theta` of each table node
+    /// ([`quantise_mu`]; 0 below the horizon), `[sample][node]`.
+    pub node_mu: Vec<u8>,
+    /// The obliquity factors applied to the unscattered part.
+    pub obliquity: Obliquity,
     /// Shadow rays cast.
     pub rays: u64,
+}
+
+/// The unscattered light's obliquity: the factor `R_d,tot(mu) / R_d,tot(1)`
+/// ([`Dipole::total_at`]) by which light entering at `cos theta = mu`
+/// returns more than the planar dipole's normal incidence gives, per
+/// channel, on `mu` quantised to `1/255` (the walks divide it out again
+/// with the same quantisation: they start along the light themselves).
+///
+/// The split and walk kernels apply it to the unscattered part of
+/// `f_irra`: under an empty shell on a skin1 sphere lit from one side
+/// (`srtf bench exitance`), without it the exitance 60 degrees from the
+/// light was 0.74 / 0.64 / 0.57 of the exact one, at 80 degrees 0.55 /
+/// 0.47 / 0.40, against about 0.9 at the lit pole.
+#[derive(Clone, Debug)]
+pub struct Obliquity {
+    ratios: [[f32; 256]; 3],
+}
+
+impl Obliquity {
+    /// The factors of `dipoles`.
+    pub fn new(dipoles: &[Dipole; 3]) -> Obliquity {
+        Obliquity {
+            ratios: std::array::from_fn(|c| {
+                let d = &dipoles[c];
+                let t = d.total();
+                std::array::from_fn(|q| if t > 0.0 { (d.total_at(q as f64 / 255.0) / t) as f32 } else { 1.0 })
+            }),
+        }
+    }
+
+    /// No factor (every ratio 1).
+    pub fn none() -> Obliquity {
+        Obliquity { ratios: [[1.0; 256]; 3] }
+    }
+
+    /// The factor of channel `c` at quantised `mu` ([`quantise_mu`]).
+    pub fn ratio(&self, c: usize, q: u8) -> f32 {
+        self.ratios[c][q as usize]
+    }
+}
+
+/// `mu` in `(0, 1]` on 1..=255 (0: at or below the horizon).
+pub fn quantise_mu(mu: f32) -> u8 {
+    if mu > 0.0 { (mu.min(1.0) * 255.0).round().max(1.0) as u8 } else { 0 }
+}
+
+impl Samples {
+    /// Coefficients per part and channel: the SH's, then the table's.
+    pub fn width(&self) -> usize {
+        self.bands * self.bands + self.nodes
+    }
 }
 
 /// Places the samples on the mesh (see the module doc), returning
@@ -411,17 +501,24 @@ pub fn filtered_field(tables: &Tables, field: &[f32], spacing: f64) -> Vec<f32> 
 
 /// Places samples and projects `f_irra V` of each to SH (module doc).
 /// `progress` receives the fraction done.
+/// `obliquity` scales the unscattered part (the split and walk kernels).
+#[allow(clippy::too_many_arguments)]
 pub fn project(
     mesh: &Mesh,
     bvh: &Bvh,
     tables: &Tables,
     settings: &CoreSettings,
     spacing: f64,
+    obliquity: Obliquity,
     progress: &(dyn Fn(f64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<Samples, CoreError> {
     let bands = settings.bands;
-    let nk = bands * bands;
+    let nb = bands * bands;
+    let table = super::table::OctaTable::new(settings.directions);
+    let nodes: Vec<Vec3> = table.directions().iter().map(|d| d.as_vec3()).collect();
+    let nd = nodes.len();
+    let hl = Hemisphere::new(tables.settings.light_n);
     // The fields projected: all of f_irra, or its unscattered and scattered parts.
     let fields: Vec<Vec<f32>> = match settings.kernel {
         CoreKernel::Classical => vec![filtered_irradiance(tables, spacing)],
@@ -432,7 +529,8 @@ pub fn project(
         }
     };
     let parts = fields.len();
-    let nk = nk * parts;
+    let width = nb + nd;
+    let nk = width * parts;
     let placed = place_samples(mesh, spacing, settings.seed);
     let dirs = ProjectionDirections::new(tables.settings.light_n, settings.sub_directions);
     let nt = tables.texels();
@@ -440,76 +538,130 @@ pub fn project(
     let done = AtomicUsize::new(0);
     let total = placed.len().max(1);
     let chunk = 1024;
-    let results: Vec<Result<(Vec<Vec3>, Vec<f32>, Vec<f32>), CoreError>> = placed
-        .par_chunks(chunk)
-        .map(|part| {
-            if cancel.load(Ordering::Relaxed) {
-                return Err(CoreError::Cancelled);
-            }
-            let mut pos = Vec::with_capacity(part.len());
-            let mut areas = Vec::with_capacity(part.len());
-            let mut coeffs = vec![0f32; part.len() * nk * 3];
-            let mut y = vec![0.0; bands * bands];
-            let mut acc = vec![0.0f64; nk * 3];
-            for (s, &(tri, b1, b2, area)) in part.iter().enumerate() {
-                let x = surface_point(mesh, tri as usize, b1, b2, tables.tile_mm, tables.settings.texels);
-                acc.iter_mut().for_each(|a| *a = 0.0);
-                for (d, &d_loc) in dirs.dirs.iter().enumerate() {
-                    let mut f = [[0.0f64; 3]; 2];
-                    for &(l, w) in &dirs.lookups[d] {
-                        if w != 0.0 {
-                            let base = (l * nt + x.texel) * 3;
-                            for (p, field) in fields.iter().enumerate() {
+    type Part = (Vec<Vec3>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<u8>);
+    let results: Vec<Result<Part, CoreError>> =
+        placed
+            .par_chunks(chunk)
+            .map(|part| {
+                if cancel.load(Ordering::Relaxed) {
+                    return Err(CoreError::Cancelled);
+                }
+                let mut pos = Vec::with_capacity(part.len());
+                let mut areas = Vec::with_capacity(part.len());
+                let mut coeffs = vec![0f32; part.len() * nk * 3];
+                let mut node_flux = vec![0f32; part.len() * nd * 3];
+                let mut node_mu = vec![0u8; part.len() * nd];
+                let mut y = vec![0.0; bands * bands];
+                let mut acc = vec![0.0f64; nk * 3];
+                let mut credit = vec![0.0f64; nd * 3];
+                for (s, &(tri, b1, b2, area)) in part.iter().enumerate() {
+                    let x = surface_point(mesh, tri as usize, b1, b2, tables.tile_mm, tables.settings.texels);
+                    acc.iter_mut().for_each(|a| *a = 0.0);
+                    credit.iter_mut().for_each(|a| *a = 0.0);
+                    for (d, &d_loc) in dirs.dirs.iter().enumerate() {
+                        let mut f = [[0.0f64; 3]; 2];
+                        for &(l, w) in &dirs.lookups[d] {
+                            if w != 0.0 {
+                                let base = (l * nt + x.texel) * 3;
+                                for (p, field) in fields.iter().enumerate() {
+                                    for c in 0..3 {
+                                        f[p][c] += w * field[base + c] as f64;
+                                    }
+                                }
+                            }
+                        }
+                        if f == [[0.0; 3]; 2] {
+                            continue;
+                        }
+                        let w = x.to_world(d_loc);
+                        if !visible(bvh, &x, w, eps) {
+                            continue;
+                        }
+                        sh::eval(bands, w.as_dvec3(), &mut y).map_err(|e| CoreError::Mesh(e.to_string()))?;
+                        let wt = dirs.weights[d];
+                        let q = quantise_mu(d_loc.z);
+                        if nd > 0 {
+                            for t in table.taps(w.as_dvec3()) {
                                 for c in 0..3 {
-                                    f[p][c] += w * field[base + c] as f64;
+                                    credit[t.node * 3 + c] += wt * f[0][c] * t.weight;
+                                }
+                            }
+                        }
+                        for p in 0..parts {
+                            let o: [f64; 3] = std::array::from_fn(|c| {
+                                if p == 0 && parts == 2 { obliquity.ratio(c, q) as f64 } else { 1.0 }
+                            });
+                            for k in 0..nb {
+                                for c in 0..3 {
+                                    acc[(p * width + k) * 3 + c] += wt * f[p][c] * o[c] * y[k];
                                 }
                             }
                         }
                     }
-                    if f == [[0.0; 3]; 2] {
-                        continue;
-                    }
-                    let w = x.to_world(d_loc);
-                    if !visible(bvh, &x, w, eps) {
-                        continue;
-                    }
-                    sh::eval(bands, w.as_dvec3(), &mut y).map_err(|e| CoreError::Mesh(e.to_string()))?;
-                    let wt = dirs.weights[d];
-                    let nb = bands * bands;
-                    for p in 0..parts {
-                        for k in 0..nb {
+                    // The table: point values of f_irra V at the nodes.
+                    for (j, &w) in nodes.iter().enumerate() {
+                        let local = x.to_local(w);
+                        if local.z <= 0.0 {
+                            continue;
+                        }
+                        let q = quantise_mu(local.z);
+                        node_mu[s * nd + j] = q;
+                        let mut f = [[0.0f64; 3]; 2];
+                        for (l, wt) in hl.lookup(local.as_dvec3(), Edge::Zero) {
+                            if wt != 0.0 {
+                                let base = (l * nt + x.texel) * 3;
+                                for (p, field) in fields.iter().enumerate() {
+                                    for c in 0..3 {
+                                        f[p][c] += wt * field[base + c] as f64;
+                                    }
+                                }
+                            }
+                        }
+                        if f == [[0.0; 3]; 2] || !visible(bvh, &x, w, eps) {
+                            continue;
+                        }
+                        for p in 0..parts {
                             for c in 0..3 {
-                                acc[(p * nb + k) * 3 + c] += wt * f[p][c] * y[k];
+                                let o = if p == 0 && parts == 2 { obliquity.ratio(c, q) as f64 } else { 1.0 };
+                                acc[(p * width + nb + j) * 3 + c] = f[p][c] * o;
                             }
                         }
                     }
+                    for (o, a) in coeffs[s * nk * 3..(s + 1) * nk * 3].iter_mut().zip(&acc) {
+                        *o = *a as f32;
+                    }
+                    for (o, a) in node_flux[s * nd * 3..(s + 1) * nd * 3].iter_mut().zip(&credit) {
+                        *o = *a as f32;
+                    }
+                    pos.push(x.p);
+                    areas.push(area);
                 }
-                for (o, a) in coeffs[s * nk * 3..(s + 1) * nk * 3].iter_mut().zip(&acc) {
-                    *o = *a as f32;
-                }
-                pos.push(x.p);
-                areas.push(area);
-            }
-            let n = done.fetch_add(part.len(), Ordering::Relaxed) + part.len();
-            progress(n as f64 / total as f64);
-            Ok((pos, areas, coeffs))
-        })
-        .collect();
+                let n = done.fetch_add(part.len(), Ordering::Relaxed) + part.len();
+                progress(n as f64 / total as f64);
+                Ok((pos, areas, coeffs, node_flux, node_mu))
+            })
+            .collect();
     let mut out = Samples {
         bands,
         parts,
+        nodes: nd,
         positions: Vec::with_capacity(placed.len()),
         areas: Vec::with_capacity(placed.len()),
         coeffs: Vec::with_capacity(placed.len() * nk * 3),
+        node_flux: Vec::with_capacity(placed.len() * nd * 3),
+        node_mu: Vec::with_capacity(placed.len() * nd),
+        obliquity: obliquity.clone(),
         rays: 0,
     };
     for r in results {
-        let (p, a, c) = r?;
+        let (p, a, c, b, n) = r?;
         out.positions.extend(p);
         out.areas.extend(a);
         out.coeffs.extend(c);
+        out.node_flux.extend(b);
+        out.node_mu.extend(n);
     }
-    out.rays = (placed.len() * dirs.dirs.len()) as u64;
+    out.rays = (placed.len() * (dirs.dirs.len() + nd / 2)) as u64;
     Ok(out)
 }
 
@@ -530,7 +682,8 @@ struct Node {
 
 /// The samples in a kd-tree with aggregated coefficients.
 pub struct ClusterTree {
-    bands: usize,
+    /// Coefficients per part and channel ([`Samples::width`]).
+    width: usize,
     parts: usize,
     nodes: Vec<Node>,
     /// Area-weighted coefficient sums per node, `[node][k][c]`.
@@ -666,10 +819,10 @@ impl<'a> Accumulator<'a> {
 impl ClusterTree {
     /// Builds the tree; sample coefficients are weighted by their areas.
     pub fn new(samples: &Samples) -> ClusterTree {
-        let nk3 = samples.bands * samples.bands * 3 * samples.parts;
+        let nk3 = samples.width() * 3 * samples.parts;
         let mut order: Vec<u32> = (0..samples.positions.len() as u32).collect();
         let mut tree = ClusterTree {
-            bands: samples.bands,
+            width: samples.width(),
             parts: samples.parts,
             nodes: vec![],
             sums: vec![],
@@ -691,7 +844,7 @@ impl ClusterTree {
     }
 
     fn build(&mut self, s: &Samples, order: &mut [u32], offset: usize) -> u32 {
-        let nk3 = s.bands * s.bands * 3 * s.parts;
+        let nk3 = s.width() * 3 * s.parts;
         let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
         let mut centroid = glam::DVec3::ZERO;
         let mut area = 0.0f64;
@@ -754,7 +907,7 @@ impl ClusterTree {
     pub fn evaluate_with(&self, kernels: Kernels, x: Vec3, error: f64, out: &mut [f64]) -> usize {
         assert_eq!(kernels.parts(), self.parts, "one kernel per coefficient set");
         let near = kernels.near;
-        let nk3 = self.bands * self.bands * 3 * self.parts;
+        let nk3 = self.width * 3 * self.parts;
         out[..nk3].iter_mut().for_each(|o| *o = 0.0);
         if self.nodes.is_empty() {
             return 0;
@@ -805,7 +958,7 @@ pub fn brute_force(samples: &Samples, dipoles: &[Dipole; 3], near: NearField, x:
 /// [`brute_force`] with both kernels of the split kernel.
 pub fn brute_force_with(samples: &Samples, kernels: Kernels, x: Vec3) -> Vec<f64> {
     assert_eq!(kernels.parts(), samples.parts, "one kernel per coefficient set");
-    let nk3 = samples.bands * samples.bands * 3 * samples.parts;
+    let nk3 = samples.width() * 3 * samples.parts;
     let mut out = vec![0.0; nk3];
     let mut acc = Accumulator::new(kernels, nk3);
     let mut weighted = vec![0f32; nk3];
@@ -829,6 +982,11 @@ pub struct CoreRadiance {
     /// `coeffs[(vertex * bands^2 + k) * 3 + c]`, 1/sr per unit `E_perp`,
     /// object-frame light directions; the interreflection series included.
     pub coeffs: Vec<f32>,
+    /// Side of the direction table (0: none).
+    pub directions: usize,
+    /// `table[(vertex * directions^2 + j) * 3 + c]`: `L_c` at the table's
+    /// node `j` ([`crate::core::table`]), the same units and series.
+    pub table: Vec<f32>,
     /// Samples used.
     pub samples: usize,
     /// Sample spacing used, mm.
@@ -934,7 +1092,11 @@ pub fn prepare(
     }
     let dipoles = Dipole::for_core(core)?;
     let spacing = spacing(mesh, &dipoles, settings);
-    let samples = project(mesh, bvh, tables, settings, spacing, progress, cancel)?;
+    let obliquity = match settings.kernel {
+        CoreKernel::Classical => Obliquity::none(),
+        CoreKernel::Split | CoreKernel::Walk => Obliquity::new(&dipoles),
+    };
+    let samples = project(mesh, bvh, tables, settings, spacing, obliquity, progress, cancel)?;
     let tree = ClusterTree::new(&samples);
     let near = NearField::new(&dipoles, spacing);
     let diffuse = matches!(settings.kernel, CoreKernel::Split | CoreKernel::Walk).then(|| {
@@ -960,7 +1122,8 @@ pub fn prepare(
 }
 
 impl Prepared {
-    /// `L_c` coefficients of the vertices `vertices` (`[i][k][c]`) with the
+    /// `L_c` coefficients of the vertices `vertices` (`[i][k][c]`, the SH's
+    /// then the table's, [`Samples::width`] a vertex) with the
     /// opening criterion `error`, and the kernel evaluations spent; `error`
     /// = 0 with `brute` set sums every sample without the tree (the reference).
     pub fn evaluate(
@@ -973,7 +1136,7 @@ impl Prepared {
         progress: &(dyn Fn(f64) + Sync),
         cancel: &AtomicBool,
     ) -> Result<(Vec<f32>, usize), CoreError> {
-        let nk3 = self.samples.bands * self.samples.bands * 3;
+        let nk3 = self.samples.width() * 3;
         let width = nk3 * self.samples.parts;
         let kernels = Kernels {
             dipoles: &self.dipoles,
@@ -1030,8 +1193,10 @@ pub fn compute(
     let (pp, pe) = if walk { (0.3, 0.1) } else { (0.6, 0.4) };
     let p = prepare(mesh, bvh, tables, core, settings, &|f| progress(pp * f), cancel)?;
     let all: Vec<usize> = (0..mesh.positions.len()).collect();
-    let (mut coeffs, evals) =
-        p.evaluate(mesh, tables, &all, settings.error, false, &|f| progress(pp + pe * f), cancel)?;
+    let (joint, evals) = p.evaluate(mesh, tables, &all, settings.error, false, &|f| progress(pp + pe * f), cancel)?;
+    let nb = settings.bands * settings.bands;
+    let nd = p.samples.nodes;
+    let (mut coeffs, mut table) = split_table(&joint, nb, nd);
     let mut stats = walk.then(|| crate::core::walk::WalkStats { open_mesh: true, ..Default::default() });
     if p.walks {
         let depth = tables.shell_depth_mm.unwrap_or(0.0);
@@ -1051,7 +1216,6 @@ pub fn compute(
             seed: settings.seed,
         };
         let far = crate::core::walk::far_field(&input, &inset, &|f| progress(pp + pe + (1.0 - pp - pe) * f), cancel)?;
-        let nb = settings.bands * settings.bands;
         let mut rel: [Vec<f64>; 3] = Default::default();
         let mut share = [0.0f64; 3];
         for v in 0..mesh.positions.len() {
@@ -1060,6 +1224,12 @@ pub fn compute(
                 for c in 0..3 {
                     let i = (v * nb + k) * 3 + c;
                     coeffs[i] = (coeffs[i] as f64 + f[c] * far.density[i] / PI) as f32;
+                }
+            }
+            for j in 0..nd {
+                for c in 0..3 {
+                    let i = (v * nd + j) * 3 + c;
+                    table[i] = (table[i] as f64 + f[c] * far.table[i] / PI) as f32;
                 }
             }
             for c in 0..3 {
@@ -1086,12 +1256,27 @@ pub fn compute(
     Ok(CoreRadiance {
         bands: settings.bands,
         coeffs,
+        directions: settings.directions,
+        table,
         samples: p.samples.positions.len(),
         spacing_mm: p.spacing_mm,
         rays: p.samples.rays,
         evals_per_vertex: evals as f64 / all.len() as f64,
         walk: stats,
     })
+}
+
+/// Splits per-vertex joint coefficients (`[v][width][c]`, the SH's then
+/// the table's) into the SH (`[v][k][c]`) and the table (`[v][j][c]`).
+pub fn split_table(joint: &[f32], nb: usize, nd: usize) -> (Vec<f32>, Vec<f32>) {
+    let w = (nb + nd) * 3;
+    let nv = joint.len() / w.max(1);
+    let (mut sh, mut table) = (Vec::with_capacity(nv * nb * 3), Vec::with_capacity(nv * nd * 3));
+    for v in joint.chunks_exact(w) {
+        sh.extend_from_slice(&v[..nb * 3]);
+        table.extend_from_slice(&v[nb * 3..]);
+    }
+    (sh, table)
 }
 
 /// `L_c(x, w_l)` evaluated directly (no SH) for a world light direction, by

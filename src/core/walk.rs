@@ -208,6 +208,13 @@ struct Tally {
     n: Vec3,
     /// Flux per SH coefficient (`bands^2`), one channel.
     w: Vec<f32>,
+    /// The entry sample and its part, for the direction table.
+    src: u32,
+    part: u8,
+    /// The table nodes the tally credits and their weights: it adds
+    /// `weight G_j` at node `j` (`G_j` = `f V` at the node); node
+    /// `u16::MAX` first: every node, with the first weight.
+    credit: [(u16, f32); 4],
 }
 
 /// Everything the walks read.
@@ -237,11 +244,27 @@ pub struct WalkInput<'a> {
 }
 
 /// The walks' far field per vertex: `W_far[v][k][c]` (flux density per unit
-/// `E_perp`, the units of the dipole sum), its DC standard error
-/// `[v][c]`, and the statistics.
+/// `E_perp`, the units of the dipole sum), the same at the direction
+/// table's nodes, its DC standard error `[v][c]`, and the statistics.
+///
+/// The table's far field: a walk carries the flux that entered at its
+/// sample, and the transport from there to a vertex does not depend on
+/// the light direction except through the unscattered light's first leg,
+/// which runs along the light. So a tally of the scattered part credits
+/// every node `j` with its sample's own `G_j = f_irra V` at `j` times the
+/// transport its walk measured; a tally of the unscattered part credits
+/// the four nodes around its walk's light direction `w`, by their bilinear
+/// hat weights `h_j(w)` over the sample's flux credited the same way
+/// ([`Samples::node_flux`], `Phi_j`): `h_j(w) G_j / Phi_j` times its
+/// transport, whose expectation is `G_j` times the transport averaged over
+/// the light directions within a cell of node `j`. The first leg's
+/// direction, towards the terminator or away from it, stays with the node
+/// it belongs to.
 pub struct FarField {
     /// `[vertex][k][c]`.
     pub density: Vec<f64>,
+    /// `[vertex][node][c]`.
+    pub table: Vec<f64>,
     /// Standard error of the DC term, `[vertex][c]`.
     pub dc_se: Vec<[f64; 3]>,
     /// Statistics (noise and shares are filled in by the caller).
@@ -258,6 +281,9 @@ pub fn far_field(
     let WalkInput { mesh, bvh, tables, core, samples, placed, spacing, radii, walks, .. } = *input;
     let bands = samples.bands;
     let nb = bands * bands;
+    let width = samples.width();
+    let nd = samples.nodes;
+    let table = super::table::OctaTable::new((nd as f64).sqrt().round() as usize);
     let parts = samples.parts;
     assert_eq!(placed.len(), samples.positions.len(), "one placement per sample");
     let y00 = 0.5 / PI.sqrt();
@@ -277,7 +303,7 @@ pub fn far_field(
     let dirs = ProjectionDirections::new(tables.settings.light_n, input.sub_directions);
 
     // Sources per (channel, part): cumulative sample flux.
-    let coeff = |s: usize, p: usize, k: usize, c: usize| samples.coeffs[((s * parts + p) * nb + k) * 3 + c] as f64;
+    let coeff = |s: usize, p: usize, k: usize, c: usize| samples.coeffs[((s * parts + p) * width + k) * 3 + c] as f64;
     struct Source {
         c: usize,
         p: usize,
@@ -352,6 +378,7 @@ pub fn far_field(
                 let x = surface_point(mesh, tri as usize, b1, b2, tables.tile_mm, tables.settings.texels);
                 let n_in = -x.frame[2];
                 let mut w = vec![0f32; nb];
+                let mut credit = [(u16::MAX, (scale * area as f64) as f32), (0, 0.0), (0, 0.0), (0, 0.0)];
                 let mut dir;
                 // Whether the leg has scattered in the core: light that
                 // crosses the core without a collision is ballistic
@@ -390,6 +417,14 @@ pub fn far_field(
                         for k in 0..nb {
                             w[k] = (scale * area as f64 * total * y[k]) as f32;
                         }
+                        if nd > 0 {
+                            let taps = table.taps(wl.as_dvec3());
+                            for (o, t) in credit.iter_mut().zip(taps) {
+                                let phi = samples.node_flux[(s * nd + t.node) * 3 + c] as f64;
+                                let w = if phi > 0.0 { scale * area as f64 * total * t.weight / phi } else { 0.0 };
+                                *o = (t.node as u16, w as f32);
+                            }
+                        }
                         dir = -wl.as_dvec3();
                     }
                     _ => {
@@ -412,7 +447,14 @@ pub fn far_field(
                             }
                             let (p_out, n_out) = outer(mesh, h.triangle as usize, h.u, h.v);
                             if (p_out - leg_start).length() as f64 > radii[c] {
-                                out.push(Tally { p: p_out, n: n_out, w: w.clone() });
+                                out.push(Tally {
+                                    p: p_out,
+                                    n: n_out,
+                                    w: w.clone(),
+                                    src: s as u32,
+                                    part: src.p as u8,
+                                    credit,
+                                });
                             }
                             let texel = crate::core::radiance::texel_of(
                                 uv_at(mesh, h.triangle as usize, h.u, h.v),
@@ -466,6 +508,7 @@ pub fn far_field(
     // Kernel density estimate on the outer surface, per channel.
     let nv = mesh.positions.len();
     let mut density = vec![0.0f64; nv * nb * 3];
+    let mut table = vec![0.0f64; nv * nd * 3];
     let mut dc_se = vec![[0.0f64; 3]; nv];
     let sample_normals: Vec<Vec3> = placed.iter().map(|&(t, b1, b2, _)| outer(mesh, t as usize, b1, b2).1).collect();
     let n_tallies: u64 = tallies.iter().map(|t| t.len() as u64).sum();
@@ -486,13 +529,14 @@ pub fn far_field(
             sgrid.entry(key(*p)).or_default().push(i as u32);
         }
         let kern = |r2: f64| if r2 < h * h { 1.0 - r2 / (h * h) } else { 0.0 };
-        let rows: Vec<(Vec<f64>, f64)> = (0..nv)
+        let rows: Vec<(Vec<f64>, Vec<f64>, f64)> = (0..nv)
             .into_par_iter()
             .map(|v| {
                 let x = mesh.positions[v];
                 let nx = mesh.normals[v].try_normalize().unwrap_or(Vec3::Z);
                 let (i, j, k) = key(x);
                 let mut num = vec![0.0f64; nb];
+                let mut num_t = vec![0.0f64; nd];
                 let (mut den, mut var) = (0.0f64, 0.0f64);
                 for di in -1..=1 {
                     for dj in -1..=1 {
@@ -517,6 +561,31 @@ pub fn far_field(
                                                 *o += kw * *w as f64;
                                             }
                                             var += (kw * t.w[0] as f64).powi(2);
+                                            let (s, p) = (t.src as usize, t.part as usize);
+                                            let g = &samples.coeffs[((s * parts + p) * width + nb) * 3
+                                                ..((s * parts + p) * width + width) * 3];
+                                            let mus = &samples.node_mu[s * nd..(s + 1) * nd];
+                                            // The walk ran the unscattered light's own first
+                                            // leg: the projection's obliquity factor is not its
+                                            // to carry.
+                                            let un = |j: usize| {
+                                                if p == 0 { samples.obliquity.ratio(c, mus[j]) } else { 1.0 }
+                                            };
+                                            if t.credit[0].0 == u16::MAX {
+                                                let o = kw * t.credit[0].1 as f64;
+                                                for j in 0..nd {
+                                                    if mus[j] > 0 {
+                                                        num_t[j] += o * (g[j * 3 + c] / un(j)) as f64;
+                                                    }
+                                                }
+                                            } else {
+                                                for &(j, w) in &t.credit {
+                                                    let j = j as usize;
+                                                    if w != 0.0 && mus[j] > 0 {
+                                                        num_t[j] += kw * w as f64 * (g[j * 3 + c] / un(j)) as f64;
+                                                    }
+                                                }
+                                            }
                                         }
                                     }
                                 }
@@ -526,15 +595,19 @@ pub fn far_field(
                 }
                 if den > 0.0 {
                     num.iter_mut().for_each(|o| *o /= den);
-                    (num, var.sqrt() / den)
+                    num_t.iter_mut().for_each(|o| *o /= den);
+                    (num, num_t, var.sqrt() / den)
                 } else {
-                    (num, 0.0)
+                    (num, num_t, 0.0)
                 }
             })
             .collect();
-        for (v, (num, se)) in rows.into_iter().enumerate() {
+        for (v, (num, num_t, se)) in rows.into_iter().enumerate() {
             for k in 0..nb {
                 density[(v * nb + k) * 3 + c] = num[k];
+            }
+            for j in 0..nd {
+                table[(v * nd + j) * 3 + c] = num_t[j];
             }
             dc_se[v][c] = se;
         }
@@ -542,6 +615,7 @@ pub fn far_field(
     let thin = inset.thin.iter().filter(|&&t| t).count();
     Ok(FarField {
         density,
+        table,
         dc_se,
         stats: WalkStats {
             walks: all_walks,

@@ -9,7 +9,10 @@
 //! positions `3 f32`, normals `3 f32`, surface coordinates `2 f32` (mm),
 //! tangents `4 f32` per vertex; triangles `3 u32`; `L_c` coefficients
 //! `bands^2 x 3 f32` per vertex (`[k][c]`); transfer matrices
-//! `bands^2 x bands^2 f32` per vertex (row = local, column = object frame).
+//! `bands^2 x bands^2 f32` per vertex (row = local, column = object frame);
+//! where `settings.core.directions = n > 0`, the `L_c` table `n^2 x 3 f32`
+//! per vertex (`[node][c]`, [`crate::core::table`]), which directional
+//! lights read instead of the SH.
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -111,6 +114,20 @@ pub struct ObjectAsset {
     pub core_radiance: Vec<f32>,
     /// Transfer matrices `[vertex][i][j]`.
     pub transfer: Vec<f32>,
+    /// `L_c` at the direction table's nodes, `[vertex][node][c]` (empty
+    /// where `settings.core.directions` is 0).
+    pub core_table: Vec<f32>,
+}
+
+/// How `L_c` is read for one directional light: the SH values of its
+/// direction, and where the object has a table, the table's four nodes
+/// around it ([`crate::core::table::read`]).
+#[derive(Clone, Debug)]
+pub struct CoreLookup {
+    /// `Y_k(w_l)`.
+    pub sh: Vec<f64>,
+    /// The nodes ([`crate::core::table::OctaTable::taps`]).
+    pub table: Option<[crate::core::table::Tap; 4]>,
 }
 
 /// The settings and the mesh size an object precompute accepts.
@@ -135,6 +152,41 @@ impl ObjectAsset {
     /// SH bands of the transfer matrices.
     pub fn transfer_bands(&self) -> usize {
         self.header.settings.transfer.bands
+    }
+
+    /// Nodes of the `L_c` table per vertex (0: none).
+    pub fn core_nodes(&self) -> usize {
+        self.header.settings.core.directions.pow(2)
+    }
+
+    /// How `L_c` is read for a directional light towards `w` (object frame).
+    pub fn core_lookup(&self, w: glam::DVec3) -> CoreLookup {
+        let n = self.header.settings.core.directions;
+        CoreLookup {
+            sh: crate::sh::eval_vec(self.core_bands(), w).unwrap_or_default(),
+            table: (n > 0).then(|| crate::core::table::OctaTable::new(n).taps(w)),
+        }
+    }
+
+    /// `L_c` of vertex `v` for the light `lookup` describes (RGB, 1/sr
+    /// per unit `E_perp`; the SH's alone may be negative, the read with a
+    /// table is not).
+    pub fn core_at(&self, v: usize, lookup: &CoreLookup) -> [f64; 3] {
+        let nk = lookup.sh.len();
+        let co = &self.core_radiance[v * nk * 3..(v + 1) * nk * 3];
+        let mut sh = [0.0; 3];
+        for (k, y) in lookup.sh.iter().enumerate() {
+            for c in 0..3 {
+                sh[c] += y * co[k * 3 + c] as f64;
+            }
+        }
+        match &lookup.table {
+            None => sh,
+            Some(taps) => {
+                let nd = self.core_nodes();
+                crate::core::table::read(&self.core_table[v * nd * 3..(v + 1) * nd * 3], taps, sh)
+            }
+        }
     }
 
     /// Precomputes an object: core radiance and transfer for `mesh` wrapped
@@ -179,6 +231,7 @@ impl ObjectAsset {
             mesh,
             core_radiance: lc.coeffs,
             transfer: tr.matrices,
+            core_table: lc.table,
         })
     }
 
@@ -232,6 +285,7 @@ impl ObjectAsset {
                 },
             },
             core_radiance: vec![0.0; mesh.positions.len() * settings.core.bands.pow(2) * 3],
+            core_table: vec![0.0; mesh.positions.len() * settings.core.directions.pow(2) * 3],
             mesh,
             transfer: tr.matrices,
         })
@@ -249,6 +303,7 @@ impl ObjectAsset {
         put_u32s(&mut p, m.triangles.iter().flatten().copied());
         put_f32s(&mut p, self.core_radiance.iter().copied());
         put_f32s(&mut p, self.transfer.iter().copied());
+        put_f32s(&mut p, self.core_table.iter().copied());
         let mut header = self.header.clone();
         (header.stats.core_seconds, header.stats.transfer_seconds) = (0.0, 0.0);
         asset::encode(KIND, VERSION, &header, &p)
@@ -275,8 +330,12 @@ impl ObjectAsset {
         let nm = h.settings.transfer.bands.pow(2);
         let core_radiance = r.f32s(nv * nc * 3, "core radiance")?;
         let transfer = r.f32s(nv * nm * nm, "transfer")?;
+        let core_table = r.f32s(nv * h.settings.core.directions.pow(2) * 3, "core table")?;
         r.finish()?;
-        if [&pos, &nrm, &uv, &tan, &core_radiance, &transfer].iter().any(|a| a.iter().any(|x| !x.is_finite())) {
+        if [&pos, &nrm, &uv, &tan, &core_radiance, &transfer, &core_table]
+            .iter()
+            .any(|a| a.iter().any(|x| !x.is_finite()))
+        {
             return Err(AssetError::Payload("a value is not finite".into()));
         }
         if let Some(i) = tri.iter().position(|&i| i as usize >= nv) {
@@ -289,7 +348,7 @@ impl ObjectAsset {
             tangents: tan.chunks_exact(4).map(Vec4::from_slice).collect(),
             triangles: tri.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
         };
-        Ok((ObjectAsset { header: h, mesh, core_radiance, transfer }, d.id))
+        Ok((ObjectAsset { header: h, mesh, core_radiance, transfer, core_table }, d.id))
     }
 
     /// Writes the object file atomically; returns its content id.

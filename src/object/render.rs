@@ -17,14 +17,13 @@
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
-use super::ObjectAsset;
+use super::{CoreLookup, ObjectAsset};
 use crate::core::radiance::{ray_epsilon, surface_point, visible};
 use crate::geom::bvh::Bvh;
 use crate::hemisphere::{Edge, Hemisphere};
 use crate::image_io::Image;
 use crate::reference::DirectionalLight;
 use crate::reference::mesh::CameraRays;
-use crate::sh;
 use crate::transport::material::Tables;
 
 /// A rendered frame of the model.
@@ -72,13 +71,11 @@ pub fn render(
     let hv = Hemisphere::new(tables.settings.view_n);
     let hl = Hemisphere::new(tables.settings.light_n);
     let nt = tables.texels();
-    let bands = object.core_bands();
-    let nk = bands * bands;
-    let lights: Vec<(Vec3, [f64; 3], Vec<f64>)> = lights
+    let lights: Vec<(Vec3, [f64; 3], CoreLookup)> = lights
         .iter()
         .map(|l| {
             let w = l.direction.normalize_or(DVec3::Z);
-            (w.as_vec3(), l.irradiance.map(f64::from), sh::eval_vec(bands, w).unwrap_or_default())
+            (w.as_vec3(), l.irradiance.map(f64::from), object.core_lookup(w))
         })
         .collect();
     let s = opts.supersample.max(1);
@@ -106,7 +103,7 @@ pub fn render(
                     let views = hv.lookup(wv.normalize().as_dvec3(), Edge::Linear);
                     let [i0, i1, i2] = mesh.triangles[tri].map(|i| i as usize);
                     let b = [1.0 - hit.u - hit.v, hit.u, hit.v];
-                    for (w_l, e, y) in &lights {
+                    for (w_l, e, lookup) in &lights {
                         let mut rad = [0.0f64; 3];
                         let local = x.to_local(*w_l);
                         if opts.shell && local.z > 0.0 && (!opts.shadows || visible(&bvh, &x, *w_l, eps)) {
@@ -125,11 +122,9 @@ pub fn render(
                         if opts.core {
                             let mut lc = [0.0f64; 3];
                             for (vi, bw) in [i0, i1, i2].into_iter().zip(b) {
-                                let co = &object.core_radiance[vi * nk * 3..(vi + 1) * nk * 3];
-                                for k in 0..nk {
-                                    for c in 0..3 {
-                                        lc[c] += bw as f64 * y[k] * co[k * 3 + c] as f64;
-                                    }
+                                let at = object.core_at(vi, lookup);
+                                for c in 0..3 {
+                                    lc[c] += bw as f64 * at[c];
                                 }
                             }
                             for c in 0..3 {

@@ -16,8 +16,7 @@ use crate::compress::Compressed;
 use crate::core::radiance::{ray_epsilon, surface_point, visible};
 use crate::geom::bvh::Bvh;
 use crate::image_io::Image;
-use crate::object::ObjectAsset;
-use crate::sh;
+use crate::object::{CoreLookup, ObjectAsset};
 
 /// A CPU frame.
 #[derive(Clone, Debug)]
@@ -54,12 +53,15 @@ pub fn render_with(
     let eps = ray_epsilon(mesh);
     let counts = Counts::new(object.core_bands(), object.transfer_bands(), params.environment.as_ref());
     let (w, h) = (params.width as usize, params.height as usize);
-    let lights: Vec<(Vec3, [f64; 3], Vec<f64>)> = params
+    if object.core_table.len() != mesh.positions.len() * object.core_nodes() * 3 {
+        return Err(invalid("object", "the core table does not match the vertex count"));
+    }
+    let lights: Vec<(Vec3, [f64; 3], CoreLookup)> = params
         .lights
         .iter()
         .map(|l| {
             let d = l.direction.normalize();
-            (d.as_vec3(), l.irradiance.map(f64::from), sh::eval_vec(object.core_bands(), d).unwrap_or_default())
+            (d.as_vec3(), l.irradiance.map(f64::from), object.core_lookup(d))
         })
         .collect();
     let env: Option<[Vec<f64>; 3]> = params.environment.as_ref().map(|e| e.coeffs.clone());
@@ -95,7 +97,7 @@ pub fn render_with(
             let mut rad = [0.0f64; 3];
             match params.mode {
                 Mode::Local => {
-                    for (w_l, e, y) in &lights {
+                    for (w_l, e, lookup) in &lights {
                         let mut r = [0.0f64; 3];
                         let local = x.to_local(*w_l);
                         if local.z > 0.0 && (!params.shadows || visible(&bvh, &x, *w_l, eps)) {
@@ -103,11 +105,10 @@ pub fn render_with(
                         }
                         let mut lc = [0.0f64; 3];
                         for (&vi, &bw) in idx.iter().zip(&b) {
-                            let co = &object.core_radiance[vi * counts.core * 3..(vi + 1) * counts.core * 3];
-                            for k in 0..counts.core {
-                                for c in 0..3 {
-                                    lc[c] += bw * y[k] * co[k * 3 + c] as f64;
-                                }
+                            // The GPU's vertex pass: f32 per vertex.
+                            let at = object.core_at(vi, lookup);
+                            for c in 0..3 {
+                                lc[c] += bw * at[c] as f32 as f64;
                             }
                         }
                         for c in 0..3 {

@@ -263,6 +263,9 @@ pub struct GpuObject {
     vertex_count: usize,
     triangle_count: usize,
     core_bands: usize,
+    /// Nodes of the `L_c` table per vertex and its octahedral side (0: none).
+    core_nodes: usize,
+    core_directions: usize,
     transfer_bands: usize,
     centre: DVec3,
     radius: f64,
@@ -510,8 +513,9 @@ fn storage_buffer(device: &wgpu::Device, label: &str, bytes: &[u8], extra: wgpu:
 }
 
 /// Entries of the vertex pass's lighting uniform (`LIGHTING_ENTRIES` in
-/// `vertex.wgsl`): [`MAX_LIGHTS`] lights of at most 8 SH bands.
-const LIGHTING_ENTRIES: usize = MAX_LIGHTS * 64;
+/// `vertex.wgsl`): [`MAX_LIGHTS`] lights of at most 8 SH bands and the
+/// direction table's four nodes.
+const LIGHTING_ENTRIES: usize = MAX_LIGHTS * (64 + 4);
 
 const VIS_TRIANGLE: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
@@ -1188,7 +1192,11 @@ impl Renderer {
                 format!("the renderer takes at most 8 SH bands, the object has {cb} and {tb}"),
             ));
         }
-        if o.core_radiance.len() != nv * cb * cb * 3 || o.transfer.len() != nv * (tb * tb).pow(2) {
+        let nd = o.core_nodes();
+        if o.core_radiance.len() != nv * cb * cb * 3
+            || o.transfer.len() != nv * (tb * tb).pow(2)
+            || o.core_table.len() != nv * nd * 3
+        {
             return Err(invalid("object", "per-vertex arrays do not match the vertex count"));
         }
         let vertices: Vec<VertexU> = (0..nv)
@@ -1197,13 +1205,21 @@ impl Renderer {
                 VertexU { position_u: [p.x, p.y, p.z, uv.x], normal_v: [n.x, n.y, n.z, uv.y], tangent: t.to_array() }
             })
             .collect();
-        let nk = cb * cb;
-        let core: Vec<[f32; 4]> = (0..nv * nk)
-            .map(|i| {
-                let c = &o.core_radiance[i * 3..i * 3 + 3];
-                [c[0], c[1], c[2], 0.0]
-            })
+        // The SH of every vertex, then the table of every vertex, whose first
+        // three texels carry the vertex's largest node per channel in their
+        // w lanes (`vertex.wgsl`).
+        let mut core: Vec<[f32; 4]> = o
+            .core_radiance
+            .chunks_exact(3)
+            .chain(o.core_table.chunks_exact(3))
+            .map(|c| [c[0], c[1], c[2], 0.0])
             .collect();
+        for v in 0..if nd > 0 { nv } else { 0 } {
+            let nodes = &o.core_table[v * nd * 3..(v + 1) * nd * 3];
+            for c in 0..3 {
+                core[nv * cb * cb + v * nd + c][3] = nodes.iter().skip(c).step_by(3).fold(0.0f32, |a, &b| a.max(b));
+            }
+        }
         use wgpu::TextureUsages as U;
         let vb = linear_texture(
             ctx,
@@ -1318,6 +1334,8 @@ impl Renderer {
             vertex_count: nv,
             triangle_count: mesh.triangles.len(),
             core_bands: cb,
+            core_nodes: nd,
+            core_directions: o.header.settings.core.directions,
             transfer_bands: tb,
             centre,
             radius,
@@ -1506,6 +1524,11 @@ impl Renderer {
                 };
                 let y = sh::eval_vec(object.core_bands, d).map_err(|e| invalid("lights", e.to_string()))?;
                 lighting.extend(y.iter().map(|&v| [v as f32, 0.0, 0.0, 0.0]));
+                if object.core_nodes > 0 {
+                    // The table's four nodes: index bits, weight.
+                    let taps = crate::core::table::OctaTable::new(object.core_directions).taps(d);
+                    lighting.extend(taps.iter().map(|t| [f32::from_bits(t.node as u32), t.weight as f32, 0.0, 0.0]));
+                }
             }
         } else {
             let env = params.environment.as_ref().expect("checked");
@@ -1515,7 +1538,7 @@ impl Renderer {
             );
         }
         let counts_u = if local {
-            [counts.core as u32, 0, 0, 0]
+            [counts.core as u32, object.core_nodes as u32, 0, 0]
         } else {
             let n = lighting.len();
             [counts.core as u32, counts.core_env.min(n) as u32, counts.rows as u32, counts.cols.min(n) as u32]

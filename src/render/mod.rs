@@ -15,9 +15,9 @@
 //!   ([`Compressed::eval_local_taps`](crate::compress::Compressed::eval_local_taps),
 //!   [`eval_core_taps`](crate::compress::Compressed::eval_core_taps), with
 //!   the renderer's lookups between sampled directions, [`Interpolation`]:
-//!   piecewise linear by default), `L_c(x, w) =
-//!   sum_k c_k(x) Y_k(w)` with the vertex coefficients blended
-//!   barycentrically, and `V_l` the macro-scale visibility (a shadow map on
+//!   piecewise linear by default), `L_c(x, w)` each vertex's direction
+//!   table read at `w` ([`crate::core::table::blend`]; an object without one:
+//!   `sum_k c_k(x) Y_k(w)`), blended barycentrically, and `V_l` the macro-scale visibility (a shadow map on
 //!   the GPU, a shadow ray on the CPU; the paper ignores it; off: `V = 1`);
 //! - **environment** lighting, an environment's SH vector `L` (object frame,
 //!   radiance coefficients):
