@@ -75,8 +75,9 @@ fn sphere_bound(case: &str, deg: f64) -> ([f64; 3], &'static str) {
         // (light that scatters a few times along the short chords near the
         // silhouette), which neither the flat shell nor the diffusing core
         // carries: the model has 5 % and 0.3 % of them. A bound of 100 %
-        // still catches light the model should not have (the SH's ringing
-        // gave +150 % and more here).
+        // still catches light the model should not have (read from the SH
+        // alone, `L_c` rings to hundreds of times the exact value in green
+        // here: `srtf bench exitance`).
         (false, 180.0) => ([0.501, 1.0, 1.0], "regression: R measured 48.1 % (G and B: the limb's low orders)"),
         // The empty shell: the core kernel alone with a Lambertian exit and
         // no single scattering, so too dark everywhere.

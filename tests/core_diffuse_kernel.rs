@@ -130,29 +130,10 @@ fn diffuse_kernel_against_monte_carlo() {
 /// (`H(mu) = 1 / (1 - w/2 mu int_0^1 H(mu') / (mu + mu') dmu')`, iterated
 /// on 200 Gauss-Legendre nodes to 1e-12), evaluated at `mu`.
 fn chandrasekhar_h(w: f64, mu: f64) -> f64 {
-    let n = 200;
-    // Gauss-Legendre nodes on [0, 1] by Newton's method on P_n.
-    let mut nodes = vec![(0.0, 0.0); n];
-    for (i, node) in nodes.iter_mut().enumerate() {
-        let mut x = (std::f64::consts::PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
-        let mut dp = 1.0;
-        for _ in 0..100 {
-            let (mut p0, mut p1) = (1.0, x);
-            for k in 2..=n {
-                let p2 = ((2 * k - 1) as f64 * x * p1 - (k - 1) as f64 * p0) / k as f64;
-                p0 = p1;
-                p1 = p2;
-            }
-            dp = n as f64 * (x * p1 - p0) / (x * x - 1.0);
-            let dx = p1 / dp;
-            x -= dx;
-            if dx.abs() < 1e-15 {
-                break;
-            }
-        }
-        *node = (0.5 * (x + 1.0), 1.0 / ((1.0 - x * x) * dp * dp));
-    }
-    let mut h = vec![1.0; n];
+    // The crate's Gauss-Legendre rule on [-1, 1], mapped to [0, 1].
+    let nodes: Vec<(f64, f64)> =
+        srtf::sh::gauss_legendre(200).into_iter().map(|(x, wt)| (0.5 * (x + 1.0), 0.5 * wt)).collect();
+    let mut h = vec![1.0; nodes.len()];
     let at = |h: &[f64], m: f64| {
         1.0 / (1.0 - 0.5 * w * m * nodes.iter().zip(h).map(|((x, wt), h)| wt * h / (m + x)).sum::<f64>())
     };

@@ -172,6 +172,20 @@ fn hierarchical_matches_brute_force() {
     }
 }
 
+/// 64 light directions over the whole sphere (front, grazing and back
+/// light), fixed per vertex `v`.
+fn random_lights(v: usize) -> Vec<DVec3> {
+    (0..64)
+        .map(|k| {
+            let h1 = splitmix64(k * 7 + v as u64);
+            let z = (h1 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            let phi = (splitmix64(h1) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 * PI;
+            let r = (1.0 - z * z).sqrt();
+            DVec3::new(r * phi.cos(), z, r * phi.sin())
+        })
+        .collect()
+}
+
 #[test]
 fn sh_core_radiance_against_direct_evaluation() {
     // The paper's Figure 5 as a number: L_c from its 16 SH coefficients
@@ -197,12 +211,7 @@ fn sh_core_radiance_against_direct_evaluation() {
     let d = Dipole::for_core(&c).unwrap();
     let (mut a, mut b) = (vec![], vec![]);
     for v in [40usize, 200, 333] {
-        for k in 0..64 {
-            let h1 = splitmix64(k * 7 + v as u64);
-            let z = (h1 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
-            let phi = (splitmix64(h1) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 * PI;
-            let r = (1.0 - z * z).sqrt();
-            let w = DVec3::new(r * phi.cos(), z, r * phi.sin());
+        for w in random_lights(v) {
             let sh = eval_rgb(4, &lc.coeffs[v * 48..(v + 1) * 48], w);
             let dv = direct(&mesh, &bvh, &t, &d, NearField::new(&d, spacing), &placed, mesh.positions[v], w.as_vec3());
             a.extend(sh);
@@ -261,12 +270,7 @@ fn the_direction_table_holds_the_direct_sum_at_its_nodes_and_between_them() {
     assert!(worst < 1e-4, "{worst}");
     let (mut a, mut b) = (vec![], vec![]);
     for v in [40usize, 200, 333] {
-        for k in 0..64 {
-            let h1 = splitmix64(k * 7 + v as u64);
-            let z = (h1 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
-            let phi = (splitmix64(h1) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 * PI;
-            let r = (1.0 - z * z).sqrt();
-            let w = DVec3::new(r * phi.cos(), z, r * phi.sin());
+        for w in random_lights(v) {
             a.extend(blend(&lc.table[v * 192..(v + 1) * 192], &table.taps(w)));
             b.extend(direct(&mesh, &bvh, &t, &d, NearField::new(&d, spacing), &placed, mesh.positions[v], w.as_vec3()));
         }

@@ -94,10 +94,8 @@ fn sphere_front_and_back_lit() {
     // - 30 deg: relative RMS 5.8 / 4.9 / 4.7 %, means 1.03 / 0.99 / 0.97;
     // - 120 deg: RMS 30 / 29 / 22 %, means 0.70 / 0.68 / 0.74;
     // - 150 deg: RMS 58 / 62 / 52 %, means 0.49 / 0.30 / 0.38.
-    // (Read from the SH alone, 150 deg gave 0.43 / 0.38 / 0.41: its ringing
-    // past the terminator added green the model does not carry; the
-    // reference's green there comes from the thin limb, which neither the
-    // flat shell nor the diffusing core reaches.)
+    // The reference's green at 150 deg comes largely from the thin limb,
+    // which neither the flat shell nor the diffusing core reaches.
     // The walks' own noise is about 2 % per vertex (median), far below these.
     // Part of what remains behind is the flat shell: under a 0.8 mm shell of
     // 0.6 optical depths, light entering behind the limb crosses the
