@@ -220,7 +220,7 @@ fn sh_core_radiance_against_direct_evaluation() {
     }
     let e = relative_rms(&a, &b);
     eprintln!("L_c, 4-band SH vs direct over 192 (vertex, light) pairs: relative RMS {e:.4}");
-    // Measured 3.5 %: SH truncation of a function with a soft terminator.
+    // Measured 4.1 %: SH truncation of a function with a soft terminator.
     assert!(e < 0.06, "{e}");
 }
 
@@ -231,7 +231,7 @@ fn the_direction_table_holds_the_direct_sum_at_its_nodes_and_between_them() {
     // which both read bilinearly at the same local direction); between
     // nodes the power-mean blend of the four nodes against the direct sum,
     // over the 192 random (vertex, light) pairs of the SH test above, for
-    // which the 4-band SH gives 3.5 %.
+    // which the 4-band SH gives 4.1 % (the table: 5.3 %).
     use srtf::core::table::{OctaTable, blend};
     let (mesh, _) = uv_sphere(6.0, 16, 32).unwrap();
     let t = tables(8, true, 0.0);
